@@ -1,0 +1,150 @@
+"""The one module that talks to Zenoh: sessions from settings, publishers, latest-wins inboxes,
+queryables and liveliness tokens.
+
+Services receive an open session; they never build Zenoh configuration themselves.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import zenoh
+
+from common.settings import ZenohSettings
+
+log = logging.getLogger(__name__)
+
+MSGPACK = zenoh.Encoding("application/msgpack")
+PNG = zenoh.Encoding.IMAGE_PNG
+
+
+def zenoh_config(s: ZenohSettings) -> zenoh.Config:
+    """Build a zenoh.Config: explicit endpoints, multicast scouting only when asked for."""
+    conf: dict[str, Any] = {
+        "mode": s.mode,
+        "connect": {"endpoints": list(s.connect)},
+        "listen": {"endpoints": list(s.listen)},
+        "scouting": {"multicast": {"enabled": s.multicast_scouting}, "gossip": {"enabled": s.gossip}},
+        "transport": {"link": {"tx": {"lease": s.lease_ms}}},
+    }
+    if s.mode == "client":
+        conf["connect"]["timeout_ms"] = s.connect_timeout_ms
+    elif s.mode == "peer":
+        conf["connect"]["timeout_ms"] = -1
+        conf["connect"]["exit_on_failure"] = False
+        if not s.listen:
+            conf["listen"]["endpoints"] = ["tcp/127.0.0.1:0"]
+    return zenoh.Config.from_json5(json.dumps(conf))
+
+
+def open_session(s: ZenohSettings) -> zenoh.Session:
+    """Open a session; a client waits up to ``connect_timeout_ms`` for its router, then raises ZError."""
+    return zenoh.open(zenoh_config(s))
+
+
+def publisher(session: zenoh.Session, key: str, *, drop: bool = True, express: bool = False) -> zenoh.Publisher:
+    """Declare a msgpack publisher; ``drop`` = latest-wins streams (sensors, maps) drop under congestion."""
+    cc = zenoh.CongestionControl.DROP if drop else zenoh.CongestionControl.BLOCK
+    return session.declare_publisher(key, encoding=MSGPACK, congestion_control=cc, express=express)
+
+
+def token(session: zenoh.Session, key: str) -> zenoh.LivelinessToken:
+    """Declare a liveliness token that disappears with the session."""
+    return session.liveliness().declare_token(key)
+
+
+@dataclass(frozen=True)
+class Received:
+    """One sample taken from an inbox: its concrete key, payload bytes and arrival time [s, monotonic]."""
+
+    key: str
+    payload: bytes
+    t_recv: float
+
+
+class LatestInbox:
+    """Latest-sample-wins mailbox per concrete key under one subscription.
+
+    The Zenoh callback only stores bytes, so a slow consumer never builds a queue: a sample that is
+    replaced before it was taken counts as dropped. ``wake`` (shared by several inboxes) is set on
+    every arrival, so one worker can wait for any of its streams.
+    """
+
+    def __init__(self, session: zenoh.Session, keyexpr: str, wake: threading.Event | None = None) -> None:
+        self._cond = threading.Condition()
+        self._wake = wake
+        self._latest: dict[str, Received] = {}
+        self.dropped = 0
+        self.received = 0
+        self._sub = session.declare_subscriber(keyexpr, self._on_sample)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        item = Received(str(sample.key_expr), sample.payload.to_bytes(), time.monotonic())
+        with self._cond:
+            self.received += 1
+            if item.key in self._latest:
+                self.dropped += 1
+            self._latest[item.key] = item
+            self._cond.notify_all()
+        if self._wake is not None:
+            self._wake.set()
+
+    def take(self) -> list[Received]:
+        """Everything that arrived since the last take (one per key), without waiting."""
+        with self._cond:
+            items = list(self._latest.values())
+            self._latest.clear()
+        return items
+
+    def wait(self, timeout_s: float) -> list[Received]:
+        """Block until something arrives or ``timeout_s`` passes, then take."""
+        with self._cond:
+            if not self._latest:
+                self._cond.wait(timeout_s)
+        return self.take()
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+Replier = Callable[[dict[str, str]], tuple[bytes, zenoh.Encoding] | None]
+
+
+def queryable(session: zenoh.Session, key: str, reply: Replier) -> zenoh.Queryable[None]:
+    """Answer gets on ``key``: ``reply(parameters)`` returns (payload, encoding), or None for no data.
+
+    A ValueError from ``reply`` becomes an error reply with its message (a bad selector).
+    """
+
+    def on_query(query: zenoh.Query) -> None:
+        with query:
+            params = {k: v for k, v in query.parameters.items()}
+            try:
+                out = reply(params)
+            except ValueError as e:
+                query.reply_err(str(e).encode())
+                return
+            if out is not None:
+                query.reply(key, out[0], encoding=out[1])
+
+    return session.declare_queryable(key, on_query, complete=True)
+
+
+def get_bytes(session: zenoh.Session, selector: str, timeout_s: float = 2.0) -> list[tuple[str, bytes]]:
+    """All ok replies to a get, as (key, payload)."""
+    out = []
+    for r in session.get(selector, timeout=timeout_s):
+        if r.ok is not None:
+            out.append((str(r.ok.key_expr), r.ok.payload.to_bytes()))
+    return out
+
+
+def alive_keys(session: zenoh.Session, keyexpr: str, timeout_s: float = 1.0) -> list[str]:
+    """Keys of the liveliness tokens currently matching ``keyexpr``."""
+    return [str(r.ok.key_expr) for r in session.liveliness().get(keyexpr, timeout=timeout_s) if r.ok is not None]
