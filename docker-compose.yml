@@ -1,0 +1,95 @@
+# The vehicle deployment (DESIGN.md section 8): a Zenoh router and the three services as its clients.
+#
+#   TTA_API_TOKEN=... docker compose up -d --build
+#
+# Required: TTA_API_TOKEN (the fuser's REST write token). Optional: TTA_ROBOT (key prefix, default
+# "robot"), ZENOH_IMAGE_TAG. The dashboard and API are on http://<vehicle>:8080/. Sensor drivers on
+# the host join the router on tcp/127.0.0.1:7447.
+name: tta
+
+x-tta-env: &tta-env
+  TTA_ROBOT: ${TTA_ROBOT:-robot}
+  TTA_ZENOH__MODE: client
+  TTA_ZENOH__CONNECT: '["tcp/zenoh:7447"]'
+  TTA_HTTP__HOST: 0.0.0.0
+
+x-tta-service: &tta-service
+  build: .
+  restart: unless-stopped
+  init: true
+  volumes:
+    - ./config:/etc/tta:ro
+
+x-health-timing: &health-timing
+  interval: 10s
+  timeout: 5s
+  retries: 3
+  start_period: 30s
+
+services:
+  zenoh:
+    image: eclipse/zenoh:${ZENOH_IMAGE_TAG:-1.4.0}
+    command: ["-c", "/etc/zenoh/zenoh-router.json5"]
+    restart: unless-stopped
+    init: true
+    volumes:
+      - ./config/zenoh-router.json5:/etc/zenoh/zenoh-router.json5:ro
+    ports:
+      - "127.0.0.1:7447:7447"
+
+  fuser:
+    <<: *tta-service
+    command: ["services.fuser"]
+    environment:
+      <<: *tta-env
+      TTA_HTTP__PORT: "8080"
+      TTA_API_TOKEN: ${TTA_API_TOKEN:?set TTA_API_TOKEN to the REST write token}
+      TTA_FUSER__STATE_PATH: /var/lib/tta/tunables.json
+    volumes:
+      - ./config:/etc/tta:ro
+      - tta-state:/var/lib/tta
+    ports:
+      - "8080:8080"
+    depends_on:
+      zenoh:
+        condition: service_started
+    healthcheck:
+      <<: *health-timing
+      test: ["CMD", "python", "-c", "import sys, urllib.request; sys.exit(0 if urllib.request.urlopen('http://127.0.0.1:8080/health', timeout=2).status == 200 else 1)"]
+
+  mapper:
+    <<: *tta-service
+    command: ["services.mapper"]
+    environment:
+      <<: *tta-env
+      TTA_HTTP__PORT: "8081"
+    depends_on:
+      zenoh:
+        condition: service_started
+      fuser:
+        condition: service_healthy
+    healthcheck:
+      <<: *health-timing
+      test: ["CMD", "python", "-c", "import sys, urllib.request; sys.exit(0 if urllib.request.urlopen('http://127.0.0.1:8081/health', timeout=2).status == 200 else 1)"]
+
+  segmenter:
+    <<: *tta-service
+    command: ["services.segmenter"]
+    environment:
+      <<: *tta-env
+      TTA_HTTP__PORT: "8082"
+      TTA_SEGMENTER__MODEL_PATH: /opt/tta/models/prototype.onnx
+    volumes:
+      - ./config:/etc/tta:ro
+      - ./models:/opt/tta/models:ro
+    depends_on:
+      zenoh:
+        condition: service_started
+      fuser:
+        condition: service_healthy
+    healthcheck:
+      <<: *health-timing
+      test: ["CMD", "python", "-c", "import sys, urllib.request; sys.exit(0 if urllib.request.urlopen('http://127.0.0.1:8082/health', timeout=2).status == 200 else 1)"]
+
+volumes:
+  tta-state:

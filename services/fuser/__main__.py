@@ -1,0 +1,3 @@
+from services.fuser.main import main
+
+main()

@@ -1,0 +1,28 @@
+"""Fuser process: ``python -m services.fuser`` (settings from ``TTA_*`` environment variables)."""
+
+from __future__ import annotations
+
+import logging
+
+from fastapi import FastAPI
+
+from services.fuser.api import build_router
+from services.fuser.service import Fuser
+from services.fuser.settings import FuserSettings
+from services.runtime import create_app, serve
+
+log = logging.getLogger(__name__)
+
+
+def build_app(settings: FuserSettings) -> FastAPI:
+    app = create_app(lambda session: Fuser(session, settings), settings, "tta fuser",
+                     routers=(build_router(),), own_health=False)
+    app.state.write_token = settings.write_token()
+    if app.state.write_token is None:
+        log.warning("no API token configured (TTA_API_TOKEN): REST writes are refused")
+    return app
+
+
+def main() -> None:
+    settings = FuserSettings()
+    serve(build_app(settings), settings.http)

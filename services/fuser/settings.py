@@ -1,0 +1,41 @@
+"""Fuser settings (env ``TTA_*``). The REST write token comes from ``TTA_API_TOKEN`` or a file."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic import BaseModel, ConfigDict, Field, SecretStr
+
+from common.errors import ConfigError
+from common.settings import HttpSettings, ServiceSettings
+
+
+class FuserParams(BaseModel):
+    """Where the tunables persist, where an initial tree may come from, and health ageing."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    state_path: Path | None = Field(None, description="tunables persisted here (JSON) and reloaded at start")
+    initial_config: Path | None = Field(None, description="JSON or TOML tunables applied at start (partial)")
+    token_file: Path | None = Field(None, description="file holding the REST write token")
+    service_timeout_s: float = Field(3.0, gt=0.0, description="a service is down after this long silent")
+
+
+class FuserSettings(ServiceSettings):
+    """Everything the fuser process reads at start."""
+
+    http: HttpSettings = HttpSettings(port=8080)
+    fuser: FuserParams = FuserParams()
+    api_token: SecretStr | None = Field(None, description="REST write token (env TTA_API_TOKEN)")
+
+    def write_token(self) -> str | None:
+        """The configured write token, from the environment or the token file; None = writes disabled."""
+        if self.api_token is not None and self.api_token.get_secret_value():
+            return self.api_token.get_secret_value()
+        if self.fuser.token_file is not None:
+            try:
+                tok = self.fuser.token_file.read_text().strip()
+            except OSError as e:
+                raise ConfigError(f"token file {self.fuser.token_file}: {e}") from e
+            return tok or None
+        return None

@@ -1,0 +1,274 @@
+"""What every service process shares: counters, stream staleness, health on Zenoh and HTTP, the
+worker thread, and the FastAPI app with its lifespan.
+
+A service subclasses :class:`Service`, implements :meth:`Service.step` (one pass over its inboxes)
+and :meth:`Service.status`, and is started by :func:`serve`.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import AsyncIterator, Callable
+from contextlib import asynccontextmanager
+from typing import Any, Literal
+
+import uvicorn
+import zenoh
+from fastapi import APIRouter, FastAPI, Request, Response
+from pydantic import BaseModel
+
+from common import keys
+from common.errors import TerrainError
+from common.messages import Health, encode
+from common.settings import HttpSettings, ServiceSettings
+from common.transport import MSGPACK, open_session, publisher, queryable, token
+
+log = logging.getLogger(__name__)
+
+Status = Literal["ok", "degraded", "down"]
+
+
+class Counters:
+    """Thread-safe named event counters (received, rejected, rejected.<kind>, published, ...)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._counts: dict[str, int] = {}
+
+    def inc(self, name: str, n: int = 1) -> None:
+        with self._lock:
+            self._counts[name] = self._counts.get(name, 0) + n
+
+    def set(self, name: str, value: int) -> None:
+        with self._lock:
+            self._counts[name] = value
+
+    def get(self, name: str) -> int:
+        with self._lock:
+            return self._counts.get(name, 0)
+
+    def snapshot(self) -> dict[str, int]:
+        with self._lock:
+            return dict(self._counts)
+
+
+class Streams:
+    """Last valid arrival per named stream, and whether it is stale (``stale_after_s``)."""
+
+    def __init__(self, stale_after_s: float, clock: Callable[[], float] = time.monotonic) -> None:
+        self.stale_after_s = stale_after_s
+        self._clock = clock
+        self._last: dict[str, float] = {}
+        self._lock = threading.Lock()
+
+    def seen(self, name: str, t: float | None = None) -> None:
+        with self._lock:
+            self._last[name] = self._clock() if t is None else t
+
+    def age_s(self, name: str) -> float | None:
+        with self._lock:
+            t = self._last.get(name)
+        return None if t is None else self._clock() - t
+
+    def fresh(self, name: str) -> bool:
+        age = self.age_s(name)
+        return age is not None and age <= self.stale_after_s
+
+    def names(self, prefix: str = "") -> list[str]:
+        with self._lock:
+            return sorted(n for n in self._last if n.startswith(prefix))
+
+    def any_fresh(self, prefix: str) -> bool:
+        return any(self.fresh(n) for n in self.names(prefix))
+
+    def report(self) -> dict[str, dict[str, Any]]:
+        """``{name: {"age_s": float, "state": "ok" | "stale"}}`` for the health message."""
+        out = {}
+        for n in self.names():
+            age = self.age_s(n)
+            out[n] = {"age_s": round(age, 3) if age is not None else None,
+                      "state": "ok" if self.fresh(n) else "stale"}
+        return out
+
+
+class RejectLog:
+    """Counts rejected messages by kind and logs the first of each kind (then every 100th)."""
+
+    def __init__(self, counters: Counters, service: str) -> None:
+        self._counters = counters
+        self._service = service
+
+    def __call__(self, key: str, err: TerrainError) -> None:
+        kind = getattr(err, "kind", type(err).__name__)
+        self._counters.inc("rejected")
+        name = f"rejected.{kind}"
+        self._counters.inc(name)
+        n = self._counters.get(name)
+        if n == 1 or n % 100 == 0:
+            log.warning("%s rejected a message on %s (%s, %d so far): %s", self._service, key, kind, n, err)
+
+
+class Service:
+    """A service's processing loop on its own thread, with health published on Zenoh.
+
+    Subclasses set ``name``, open their inboxes in ``__init__`` (waking ``self.wake``), and implement
+    :meth:`step` and :meth:`status`.
+    """
+
+    name: str = "service"
+    idle_wait_s: float = 0.1
+
+    def __init__(self, session: zenoh.Session, settings: ServiceSettings) -> None:
+        self.session = session
+        self.settings = settings
+        self.robot = settings.robot
+        self.counters = Counters()
+        self.streams = Streams(settings.stale_after_s)
+        self.reject = RejectLog(self.counters, self.name)
+        self.wake = threading.Event()
+        self.config_version = 0
+        self.info: dict[str, Any] = {}
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._health_lock = threading.Lock()
+        self._health_payload = b""
+
+    # --- to implement -------------------------------------------------------------------------
+    def step(self) -> None:
+        """Process whatever arrived; called after each wake-up (or every ``idle_wait_s``)."""
+        raise NotImplementedError
+
+    def status(self) -> tuple[Status, str]:
+        """(status, detail) for health."""
+        return "ok", ""
+
+    # --- health ---------------------------------------------------------------------------------
+    def health(self) -> Health:
+        status, detail = self.status()
+        return Health(stamp_ns=time.time_ns(), frame_id="", service=self.name, status=status,
+                      sensors=self.streams.report(), counters=self.counters.snapshot(),
+                      config_version=self.config_version, detail=detail, info=dict(self.info))
+
+    def _reply_health(self, params: dict[str, str]) -> tuple[bytes, zenoh.Encoding]:
+        with self._health_lock:
+            return self._health_payload, MSGPACK
+
+    def publish_health(self) -> Health:
+        h = self.health()
+        payload = encode(h)
+        with self._health_lock:
+            self._health_payload = payload
+        self._health_pub.put(payload)
+        return h
+
+    # --- threads --------------------------------------------------------------------------------
+    def start(self) -> None:
+        """Declare health (publisher, queryable, liveliness token) and start the threads."""
+        self._health_payload = encode(self.health())
+        self._health_pub = publisher(self.session, keys.health(self.robot, self.name), drop=False)
+        self._health_q = queryable(self.session, keys.health(self.robot, self.name), self._reply_health)
+        self._token = token(self.session, keys.alive(self.robot, self.name))
+        for target, name in ((self._loop, "step"), (self._health_loop, "health")):
+            t = threading.Thread(target=target, name=f"{self.name}-{name}", daemon=True)
+            t.start()
+            self._threads.append(t)
+
+    def stop(self) -> None:
+        self._stop.set()
+        self.wake.set()
+        for t in self._threads:
+            t.join(timeout=5.0)
+        self._token.undeclare()
+        self._health_q.undeclare()
+        self._health_pub.undeclare()
+
+    def _loop(self) -> None:
+        while not self._stop.is_set():
+            self.wake.wait(self.idle_wait_s)
+            self.wake.clear()
+            if self._stop.is_set():
+                break
+            self.step()
+
+    def _health_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                self.publish_health()
+            except zenoh.ZError as e:  # the session is closing
+                log.debug("health publication failed: %s", e)
+            self._stop.wait(self.settings.health_period_s)
+
+
+class HealthResponse(BaseModel):
+    """A service's health as JSON (the Health message without its header)."""
+
+    service: str
+    status: Status
+    sensors: dict[str, dict[str, Any]]
+    counters: dict[str, int]
+    config_version: int
+    detail: str
+    info: dict[str, Any] | None = None
+
+
+def health_json(h: Health) -> HealthResponse:
+    return HealthResponse(service=h.service, status=h.status, sensors=h.sensors, counters=h.counters,
+                          config_version=h.config_version, detail=h.detail, info=h.info)
+
+
+def health_router() -> APIRouter:
+    """``GET /health`` of this process (503 when down) and ``GET /ready``."""
+    router = APIRouter()
+
+    @router.get("/health", response_model=HealthResponse, tags=["health"])
+    def get_health(request: Request, response: Response) -> HealthResponse:
+        service: Service = request.app.state.service
+        h = health_json(service.health())
+        if h.status == "down":
+            response.status_code = 503
+        return h
+
+    @router.get("/ready", tags=["health"])
+    def ready(request: Request) -> dict[str, bool]:
+        return {"ready": getattr(request.app.state, "service", None) is not None}
+
+    return router
+
+
+ServiceFactory = Callable[[zenoh.Session], Service]
+
+
+def create_app(factory: ServiceFactory, settings: ServiceSettings, title: str,
+               routers: tuple[APIRouter, ...] = (), own_health: bool = True) -> FastAPI:
+    """The service's FastAPI app; its lifespan opens the Zenoh session and runs the service.
+
+    ``own_health=False`` leaves ``/health`` to one of ``routers`` (the fuser's fleet view).
+    """
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        session = open_session(settings.zenoh)
+        service = factory(session)
+        app.state.service = service
+        service.start()
+        log.info("%s running for robot %r", service.name, settings.robot)
+        try:
+            yield
+        finally:
+            service.stop()
+            session.close()
+
+    app = FastAPI(title=title, version="0.1.0", lifespan=lifespan)
+    if own_health:
+        app.include_router(health_router())
+    for r in routers:
+        app.include_router(r)
+    return app
+
+
+def serve(app: FastAPI, http: HttpSettings, log_level: str = "info") -> None:
+    """Run the app with uvicorn until SIGINT/SIGTERM."""
+    logging.basicConfig(level=log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    uvicorn.run(app, host=http.host, port=http.port, log_level="warning", access_log=False)

@@ -1,0 +1,226 @@
+"""The fuser end to end: Zenoh in (elevation map, semantic images), fused map out, REST control plane."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+from fastapi.testclient import TestClient
+
+from common import keys
+from common import layers as L
+from common.geometry import R_BODY_OPTICAL, GridGeometry, rot_y, translation
+from common.messages import Config, GridMap, Health, SemanticImage, decode, encode
+from common.transport import MSGPACK, get_bytes
+from services.fuser.main import build_app
+from services.fuser.settings import FuserParams, FuserSettings
+from tests.conftest import wait_for, zenoh_settings
+
+TOKEN = "test-token"
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+GEOM = GridGeometry.centered((0.0, 0.0), (4.0, 4.0), 0.1)
+
+
+def elevation_map(seq: int, step_m: float = 0.05) -> GridMap:
+    """Flat ground with known features: slope 5 deg, step ``step_m``, roughness 0.01 m; one unknown cell."""
+    n = GEOM.shape
+    elev = np.zeros(n, np.float32)
+    elev[0, 0] = np.nan
+    def layer(v: float) -> np.ndarray:
+        a = np.full(n, v, np.float32)
+        a[0, 0] = np.nan
+        return a
+    return GridMap(stamp_ns=time.time_ns(), frame_id="odom", resolution=GEOM.resolution_m, origin=GEOM.origin_xy_m,
+                   shape=GEOM.shape, robot_xy=(0.0, 0.0), seq=seq,
+                   layers={L.ELEVATION: elev, L.SLOPE_DEG: layer(5.0), L.STEP_M: layer(step_m),
+                           L.ROUGHNESS_M: layer(0.01)})
+
+
+def camera_pose() -> np.ndarray:
+    """Camera 1 m up at the map centre, looking along +x, pitched 45 deg down."""
+    return translation(0.0, 0.0, 1.0) @ rot_y(np.radians(45)) @ R_BODY_OPTICAL
+
+
+def semantic_image(cls: int = 8) -> SemanticImage:
+    K = np.array([[100.0, 0, 80], [0, 100.0, 60], [0, 0, 1]])
+    return SemanticImage(stamp_ns=time.time_ns(), frame_id="camera_front", camera="front",
+                         classes=np.full((120, 160), cls, np.uint8), K=K, dist=np.zeros(5),
+                         T_odom_camera=camera_pose(), model="test", tier="sparse", density=0.0, latency_ms=1.0)
+
+
+@pytest.fixture
+def settings(router_endpoint: str, tmp_path: Path) -> FuserSettings:
+    return FuserSettings(zenoh=zenoh_settings(router_endpoint), api_token=TOKEN, stale_after_s=0.5,
+                         health_period_s=0.2, http={"port": 0},
+                         fuser=FuserParams(state_path=tmp_path / "tunables.json"))
+
+
+@pytest.fixture
+def api(settings: FuserSettings) -> Iterator[TestClient]:
+    with TestClient(build_app(settings)) as c:
+        yield c
+
+
+@pytest.fixture
+def pub(client: Callable[[], zenoh.Session]) -> Callable[[str, bytes], None]:
+    s = client()
+    pubs: dict[str, zenoh.Publisher] = {}
+
+    def put(key: str, payload: bytes) -> None:
+        if key not in pubs:
+            pubs[key] = s.declare_publisher(key, encoding=MSGPACK)
+        pubs[key].put(payload)
+
+    return put
+
+
+def fused(api: TestClient, min_seq: int = 0) -> GridMap | None:
+    r = api.get("/maps/fused")
+    if r.status_code != 200:
+        return None
+    m = decode(r.content, GridMap)
+    return m if m.seq >= min_seq else None
+
+
+def feed_elevation(api: TestClient, pub: Callable[[str, bytes], None], step_m: float = 0.05) -> GridMap:
+    before = fused(api)
+    seq = before.seq + 1 if before else 1
+    def once() -> GridMap | None:
+        pub(keys.map_key("robot", "elevation"), encode(elevation_map(seq, step_m)))
+        return fused(api, seq)
+    return wait_for(once, 10.0, 0.1, "a fused map")
+
+
+def test_fused_map_from_geometry_alone(api: TestClient, pub: Callable[[str, bytes], None]) -> None:
+    m = feed_elevation(api, pub)
+    t = m.layers
+    # t_slope = 1 - 5/30, t_step = 1 - 0.05/0.15, t_roughness = 1 - 0.01/0.05, equal weights
+    expected = ((1 - 5 / 30) + (1 - 0.05 / 0.15) + (1 - 0.01 / 0.05)) / 3
+    assert t[L.T_GEOMETRIC][5, 5] == pytest.approx(expected, abs=1e-5)
+    assert np.isnan(t[L.T_GEOMETRIC][0, 0]) and np.isnan(t[L.T_FUSED][0, 0])
+    assert np.all(np.isnan(t[L.T_APPEARANCE]))  # no camera: no appearance
+    assert np.array_equal(t[L.T_FUSED], t[L.T_GEOMETRIC], equal_nan=True)
+    assert api.get("/health").json()["services"]["fuser"]["status"] == "degraded"
+
+
+def test_map_selectors_over_rest_and_zenoh(api: TestClient, pub: Callable[[str, bytes], None],
+                                           client: Callable[[], zenoh.Session]) -> None:
+    feed_elevation(api, pub)
+    r = api.get("/maps/fused", params={"layers": "t_fused,elevation", "bbox": "-0.5,-0.5,0.5,0.5"})
+    sub = decode(r.content, GridMap)
+    assert list(sub.layers) == ["t_fused", "elevation"] and sub.shape == (11, 11)
+    assert sub.origin == pytest.approx((-0.5, -0.5))
+    png = api.get("/maps/fused", params={"format": "png", "layers": "t_fused"})
+    assert png.status_code == 200 and png.content[:8] == b"\x89PNG\r\n\x1a\n"
+    assert api.get("/maps/fused", params={"layers": "nope"}).status_code == 422
+    assert api.get("/maps/fused", params={"bbox": "1,2"}).status_code == 422
+    s = client()
+    replies = get_bytes(s, keys.map_key("robot", "fused") + "?layers=t_geometric", 3.0)
+    assert len(replies) == 1 and list(decode(replies[0][1], GridMap).layers) == ["t_geometric"]
+    assert api.get("/maps/elevation").status_code == 200
+
+
+def test_writes_need_the_token(api: TestClient) -> None:
+    v = api.get("/config").json()["version"]
+    assert api.patch("/config", json={"fusion": {"mode": "min"}}).status_code == 401
+    r = api.patch("/config", json={"fusion": {"mode": "min"}}, headers={"Authorization": "Bearer wrong"})
+    assert r.status_code == 403
+    assert api.get("/config").json()["version"] == v
+    assert api.get("/config").json()["body"]["fusion"]["mode"] == "weighted_mean"
+
+
+@pytest.mark.parametrize(("patch", "field"), [
+    ({"fusion": {"w_geometric": 0.9}}, "fusion"),
+    ({"traversability": {"weights": {"slope": 0.9}}}, "weights"),
+    ({"traversability": {"step_critical_m": -1}}, "step_critical_m"),
+    ({"traversability": {"bogus": 1}}, "bogus"),
+    ({"fusion": {"w_geometric": "heavy"}}, "w_geometric"),
+    ({"class_scores": {"mud": 2}}, "mud"),
+])
+def test_invalid_patch_is_422_naming_the_field_and_changes_nothing(api: TestClient, patch: dict,
+                                                                   field: str) -> None:
+    before = api.get("/config").json()
+    r = api.patch("/config", json=patch, headers=AUTH)
+    assert r.status_code == 422
+    assert field in str([e["loc"] for e in r.json()["detail"]])
+    assert api.get("/config").json() == before
+
+
+def test_valid_patch_changes_the_next_map_is_published_and_survives_restart(
+        api: TestClient, pub: Callable[[str, bytes], None], settings: FuserSettings,
+        client: Callable[[], zenoh.Session]) -> None:
+    m0 = feed_elevation(api, pub)
+    v0 = api.get("/config").json()["version"]
+    r = api.patch("/config", json={"traversability": {"step_critical_m": 0.1}}, headers=AUTH)
+    assert r.status_code == 200 and r.json()["version"] == v0 + 1
+    m1 = wait_for(lambda: fused(api, m0.seq + 1), 5.0, what="a map fused with the new config")
+    assert m1.layers[L.T_STEP][5, 5] == pytest.approx(1 - 0.05 / 0.1, abs=1e-5)
+    cfg = decode(get_bytes(client(), keys.config("robot"), 3.0)[0][1], Config)
+    assert cfg.version == v0 + 1 and cfg.body["traversability"]["step_critical_m"] == 0.1
+    api.__exit__(None, None, None)
+    with TestClient(build_app(settings)) as again:
+        body = again.get("/config").json()
+        assert body["version"] == v0 + 1 and body["body"]["traversability"]["step_critical_m"] == 0.1
+
+
+def test_camera_dropout_falls_back_to_geometry_and_recovers(api: TestClient,
+                                                            pub: Callable[[str, bytes], None]) -> None:
+    feed_elevation(api, pub)
+
+    def with_camera() -> GridMap | None:
+        pub(keys.semantic("robot", "front"), encode(semantic_image()))
+        pub(keys.map_key("robot", "elevation"), encode(elevation_map(99)))
+        m = fused(api)
+        return m if m is not None and np.isfinite(m.layers[L.T_APPEARANCE]).any() else None
+
+    m = wait_for(with_camera, 10.0, 0.1, "appearance on the map")
+    seen = np.isfinite(m.layers[L.T_APPEARANCE])
+    assert np.all(m.layers[L.T_APPEARANCE][seen] == 1.0)  # asphalt
+    assert np.all(m.layers[L.CLASS_ID][seen] == 8)
+    # cells ahead of the camera (+x) are seen, cells behind it are not
+    ix_front, ix_back = GEOM.index_of(np.array([1.5, 0.0]))[0], GEOM.index_of(np.array([-1.5, 0.0]))[0]
+    iy0 = GEOM.index_of(np.array([0.0, 0.0]))[1]
+    assert seen[ix_front, iy0] and not seen[ix_back, iy0]
+    tg = m.layers[L.T_GEOMETRIC]
+    assert np.allclose(m.layers[L.T_FUSED][seen], 0.5 * tg[seen] + 0.5)
+    t_drop = time.monotonic()
+
+    def geometry_only() -> GridMap | None:
+        pub(keys.map_key("robot", "elevation"), encode(elevation_map(100)))
+        m = fused(api)
+        return m if m is not None and not np.isfinite(m.layers[L.T_APPEARANCE]).any() else None
+
+    m2 = wait_for(geometry_only, 5.0, 0.05, "geometry-only map after camera loss")
+    assert time.monotonic() - t_drop < 0.5 + 1.0  # within stale_after_s plus one publication
+    assert np.array_equal(m2.layers[L.T_FUSED], m2.layers[L.T_GEOMETRIC], equal_nan=True)
+    assert wait_for(lambda: api.get("/health").json()["services"]["fuser"]["status"] == "degraded", 3.0)
+    wait_for(with_camera, 10.0, 0.1, "appearance back after the camera returns")
+
+
+def test_fleet_health_metrics_and_dashboard(api: TestClient, pub: Callable[[str, bytes], None]) -> None:
+    for name in ("mapper", "segmenter"):
+        h = Health(stamp_ns=time.time_ns(), frame_id="", service=name, status="ok", sensors={},
+                   counters={"received": 3}, config_version=1, detail="")
+        wait_for(lambda: (pub(keys.health("robot", name), encode(h)),
+                          api.get("/health").json()["services"][name]["status"] == "ok")[1], 5.0, 0.1)
+    body = api.get("/health").json()
+    assert set(body["services"]) == {"segmenter", "mapper", "fuser"}
+    metrics = api.get("/metrics").text
+    assert 'tta_events_total{service="mapper",event="received"} 3' in metrics
+    assert "tta_config_version" in metrics
+    page = api.get("/")
+    assert page.status_code == 200 and "dashboard.js" in page.text
+    assert api.get("/dashboard.js").status_code == 200
+
+
+def test_bad_messages_are_counted_and_change_nothing(api: TestClient, pub: Callable[[str, bytes], None]) -> None:
+    m0 = feed_elevation(api, pub)
+    pub(keys.map_key("robot", "elevation"), b"garbage")
+    pub(keys.semantic("robot", "front"), b"\x93\x01\x02")
+    wait_for(lambda: api.get("/health").json()["services"]["fuser"]["counters"].get("rejected", 0) >= 2, 5.0)
+    m1 = fused(api)
+    assert m1 is not None and m1.seq == m0.seq

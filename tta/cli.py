@@ -1,0 +1,131 @@
+"""The ``tta`` command: ``tta up`` runs the whole system on one machine; other verbs run one part."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import secrets
+import socket
+import sys
+import time
+from pathlib import Path
+
+from tta.supervisor import Child, Supervisor
+
+log = logging.getLogger("tta")
+
+
+def host_port(text: str) -> tuple[str, int]:
+    host, _, port = text.rpartition(":")
+    if not host or not port.isdigit():
+        raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}")
+    return host, int(port)
+
+
+def wait_for_port(host: str, port: int, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        with socket.socket() as s:
+            s.settimeout(0.5)
+            if s.connect_ex((host, port)) == 0:
+                return True
+        time.sleep(0.1)
+    return False
+
+
+def default_state_dir(robot: str) -> Path:
+    base = Path(os.environ.get("XDG_STATE_HOME", Path.home() / ".local" / "state"))
+    return base / "tta" / robot
+
+
+def build_children(a: argparse.Namespace, token: str) -> list[Child]:
+    api_host, api_port = a.api
+    common = {
+        "TTA_ROBOT": a.robot,
+        "TTA_ZENOH__MODE": "client",
+        "TTA_ZENOH__CONNECT": json.dumps([a.router]),
+        "TTA_HTTP__HOST": api_host,
+        "PYTHONUNBUFFERED": "1",
+    }
+    state_dir = Path(a.state_dir) if a.state_dir else default_state_dir(a.robot)
+    fuser_env = {**common, "TTA_HTTP__PORT": str(api_port), "TTA_API_TOKEN": token,
+                 "TTA_FUSER__STATE_PATH": str(state_dir / "tunables.json")}
+    if a.config:
+        fuser_env["TTA_FUSER__INITIAL_CONFIG"] = str(Path(a.config).resolve())
+    py = sys.executable
+    children = [
+        Child("router", [py, "-m", "tta.cli", "router", "--listen", a.router], {"PYTHONUNBUFFERED": "1"}),
+        Child("fuser", [py, "-m", "services.fuser"], fuser_env),
+        Child("mapper", [py, "-m", "services.mapper"], {**common, "TTA_HTTP__PORT": str(api_port + 1)}),
+        Child("segmenter", [py, "-m", "services.segmenter"], {**common, "TTA_HTTP__PORT": str(api_port + 2)}),
+    ]
+    if not a.no_sim:
+        children.append(Child("sim", [py, "-m", "services.sim"], common))
+    return children
+
+
+def cmd_up(a: argparse.Namespace) -> int:
+    token = os.environ.get("TTA_API_TOKEN") or secrets.token_urlsafe(18)
+    children = build_children(a, token)
+    sup = Supervisor(children)
+    router_host, router_port = host_port(a.router.split("/", 1)[1])
+    children[0].start()
+    if not wait_for_port(router_host, router_port, 15.0):
+        log.error("the zenoh router did not open %s", a.router)
+        sup.stop()
+        return 1
+    for c in children[1:]:
+        c.start()
+    api_host, api_port = a.api
+    sys.stdout.write(f"tta is up for robot {a.robot!r}: dashboard http://{api_host}:{api_port}/\n")
+    if "TTA_API_TOKEN" not in os.environ:
+        sys.stdout.write(f"REST write token (set TTA_API_TOKEN to choose one): {token}\n")
+    sys.stdout.flush()
+    sup.run()
+    return 0
+
+
+def cmd_router(a: argparse.Namespace) -> int:
+    from tta.router import main as router_main
+
+    router_main(a.listen)
+    return 0
+
+
+def cmd_sim(a: argparse.Namespace) -> int:
+    from services.sim.__main__ import main as sim_main
+
+    return int(sim_main(a.rest))
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="tta", description="Real-time terrain traversability.")
+    sub = p.add_subparsers(dest="verb", required=True)
+    up = sub.add_parser("up", help="start router, segmenter, mapper, fuser (and the simulator) on this machine")
+    up.add_argument("--no-sim", action="store_true", help="do not start the synthetic sensor source")
+    up.add_argument("--robot", default="robot", help="robot name, the key prefix tta/<robot>/")
+    up.add_argument("--router", default="tcp/127.0.0.1:7447", help="Zenoh router endpoint to listen on")
+    up.add_argument("--api", type=host_port, default=("127.0.0.1", 8080),
+                    help="REST API and dashboard HOST:PORT (mapper and segmenter health: PORT+1, PORT+2)")
+    up.add_argument("--config", help="tunables file (JSON or TOML, partial allowed) applied at start")
+    up.add_argument("--state-dir", help="where the tunables persist (default ~/.local/state/tta/<robot>)")
+    up.set_defaults(fn=cmd_up)
+    r = sub.add_parser("router", help="run only a Zenoh router")
+    r.add_argument("--listen", default="tcp/127.0.0.1:7447")
+    r.set_defaults(fn=cmd_router)
+    s = sub.add_parser("sim", help="run only the synthetic sensor source (options: see tta sim -- --help)")
+    s.add_argument("rest", nargs=argparse.REMAINDER)
+    s.set_defaults(fn=cmd_sim)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    a = parser().parse_args(argv)
+    return int(a.fn(a))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
