@@ -68,8 +68,8 @@ def geometry_of(m: GridMap) -> GridGeometry:
 def select(m: GridMap, q: MapQuery) -> GridMap:
     """The map restricted to ``q.layers`` (in that order) and cropped to ``q.bbox``.
 
-    Raises ValueError for a layer the map does not have. A bbox outside the map gives an empty
-    selection error too (a map needs at least one cell).
+    The crop keeps the cells whose centres lie inside the bbox. Raises ValueError for a layer the map
+    does not have, or a bbox that contains no cell centre of the map.
     """
     layers = m.layers
     if q.layers is not None:
@@ -80,9 +80,11 @@ def select(m: GridMap, q: MapQuery) -> GridMap:
     origin, shape = m.origin, m.shape
     if q.bbox is not None:
         g = geometry_of(m)
-        (ix0, iy0), (ix1, iy1) = (np.ravel(a) for a in g.index_of(np.array([q.bbox[:2], q.bbox[2:]])))
-        ix0, iy0 = max(int(ix0), 0), max(int(iy0), 0)
-        ix1, iy1 = min(int(ix1), m.shape[0] - 1), min(int(iy1), m.shape[1] - 1)
+        eps = 1e-9  # a bbox edge through a cell centre includes that cell
+        ix0 = max(math.ceil((q.bbox[0] - g.origin_xy_m[0]) / g.resolution_m - eps), 0)
+        iy0 = max(math.ceil((q.bbox[1] - g.origin_xy_m[1]) / g.resolution_m - eps), 0)
+        ix1 = min(math.floor((q.bbox[2] - g.origin_xy_m[0]) / g.resolution_m + eps), m.shape[0] - 1)
+        iy1 = min(math.floor((q.bbox[3] - g.origin_xy_m[1]) / g.resolution_m + eps), m.shape[1] - 1)
         if ix0 > ix1 or iy0 > iy1:
             raise ValueError(f"bbox {q.bbox} does not overlap the map")
         layers = {n: np.ascontiguousarray(a[ix0:ix1 + 1, iy0:iy1 + 1]) for n, a in layers.items()}

@@ -124,7 +124,7 @@ def queryable(session: zenoh.Session, key: str, reply: Replier) -> zenoh.Queryab
 
     def on_query(query: zenoh.Query) -> None:
         with query:
-            params = {k: v for k, v in query.parameters.items()}
+            params = dict(query.parameters)
             try:
                 out = reply(params)
             except ValueError as e:

@@ -132,8 +132,6 @@ class Service:
         self.info: dict[str, Any] = {}
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
-        self._health_lock = threading.Lock()
-        self._health_payload = b""
 
     # --- to implement -------------------------------------------------------------------------
     def step(self) -> None:
@@ -152,21 +150,16 @@ class Service:
                       config_version=self.config_version, detail=detail, info=dict(self.info))
 
     def _reply_health(self, params: dict[str, str]) -> tuple[bytes, zenoh.Encoding]:
-        with self._health_lock:
-            return self._health_payload, MSGPACK
+        return encode(self.health()), MSGPACK
 
     def publish_health(self) -> Health:
         h = self.health()
-        payload = encode(h)
-        with self._health_lock:
-            self._health_payload = payload
-        self._health_pub.put(payload)
+        self._health_pub.put(encode(h))
         return h
 
     # --- threads --------------------------------------------------------------------------------
     def start(self) -> None:
         """Declare health (publisher, queryable, liveliness token) and start the threads."""
-        self._health_payload = encode(self.health())
         self._health_pub = publisher(self.session, keys.health(self.robot, self.name), drop=False)
         self._health_q = queryable(self.session, keys.health(self.robot, self.name), self._reply_health)
         self._token = token(self.session, keys.alive(self.robot, self.name))

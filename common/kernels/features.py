@@ -7,7 +7,8 @@ never modified.
 
 Speed: the kernels are vectorised and run over blocks of whole rows (plus the rows their window needs),
 so that temporaries stay in cache and below the allocator's mmap threshold instead of being page-faulted
-in afresh on every call; this halves the time on large maps and gives the same result as one block.
+in afresh on every call. This halves the time on large maps; the result equals that of one block (the
+roughness window sums up to float64 rounding).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from functools import partial
+from typing import TypeVar
 
 import cv2
 import numpy as np
@@ -24,6 +26,7 @@ from common import layers
 from common.errors import GeometryMismatch, InvalidInput
 
 Grid = NDArray[np.float32]
+FloatT = TypeVar("FloatT", np.float32, np.float64)
 
 #: Fewest known heights in a window for a roughness value.
 MIN_ROUGHNESS_SAMPLES = 3
@@ -158,9 +161,9 @@ def _step_window_block(z: Grid, radius_cells: int) -> Grid:
     kernel = _window(radius_cells)
     # fmax/fmin skip NaN: unknown cells become -inf / +inf and never win the window max / min. Replicating
     # the border adds no new values: a clamped index lies inside the same rectangular window.
-    hi = cv2.dilate(np.fmax(z, np.float32(-np.inf)), kernel, borderType=cv2.BORDER_REPLICATE)
-    lo = cv2.erode(np.fmin(z, np.float32(np.inf)), kernel, borderType=cv2.BORDER_REPLICATE)
-    hi -= lo
+    replicate = cv2.BORDER_REPLICATE
+    hi = np.asarray(cv2.dilate(np.fmax(z, np.float32(-np.inf)), kernel, borderType=replicate), np.float32)
+    hi -= np.asarray(cv2.erode(np.fmin(z, np.float32(np.inf)), kernel, borderType=replicate), np.float32)
     hi += _nan_mask(z)
     return hi
 
@@ -182,6 +185,14 @@ def step_window_m(elevation: NDArray[np.floating], radius_cells: int) -> Grid:
 # --- roughness ---------------------------------------------------------------------------------------
 
 
+def _box_sum(a: NDArray[np.uint8] | NDArray[np.float32], size: tuple[int, int], dtype: type[FloatT],
+             squared: bool = False) -> NDArray[FloatT]:
+    """Sum of ``a`` (or of ``a**2``) over each window of ``size``; cells beyond the border count as 0."""
+    depth = cv2.CV_64F if dtype is np.float64 else cv2.CV_32F
+    box = cv2.sqrBoxFilter if squared else cv2.boxFilter
+    return np.asarray(box(a, depth, size, normalize=False, borderType=cv2.BORDER_CONSTANT), dtype)
+
+
 def _roughness_block(z: Grid, radius_cells: int, reference_m: float) -> Grid:
     size = (2 * radius_cells + 1, 2 * radius_cells + 1)
     known = np.isfinite(z)
@@ -190,10 +201,10 @@ def _roughness_block(z: Grid, radius_cells: int, reference_m: float) -> Grid:
     neg = np.fmin(zc, np.float32(0.0))
     np.fmax(zc, np.float32(0.0), out=zc)
     zc += neg
-    n = cv2.boxFilter(known.view(np.uint8), cv2.CV_32F, size, normalize=False, borderType=cv2.BORDER_CONSTANT)
+    n = _box_sum(known.view(np.uint8), size, np.float32)
     # Window sums in float64: var = (s2 - s1^2 / n) / n cancels badly in float32.
-    s1 = cv2.boxFilter(zc, cv2.CV_64F, size, normalize=False, borderType=cv2.BORDER_CONSTANT)
-    s2 = cv2.sqrBoxFilter(zc, cv2.CV_64F, size, normalize=False, borderType=cv2.BORDER_CONSTANT)
+    s1 = _box_sum(zc, size, np.float64)
+    s2 = _box_sum(zc, size, np.float64, squared=True)
     with np.errstate(divide="ignore", invalid="ignore"):
         s1 *= s1
         s1 /= n

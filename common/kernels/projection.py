@@ -31,7 +31,7 @@ def _points(points: ArrayLike, what: str) -> NDArray[np.float64]:
 def _intrinsics(K: ArrayLike) -> NDArray[np.float64]:
     k = np.asarray(K, np.float64)
     if k.shape != (3, 3) or not np.all(np.isfinite(k)) or k[0, 0] <= 0 or k[1, 1] <= 0:
-        raise InvalidInput("K", f"expected a finite (3, 3) matrix with fx, fy > 0, got {k.tolist()}", "intrinsics")
+        raise InvalidInput("K", f"expected finite (3, 3) with fx, fy > 0, got {k.tolist()}", "intrinsics")
     return k
 
 
@@ -59,7 +59,8 @@ def to_camera(points_odom: ArrayLike, T_odom_camera: ArrayLike) -> NDArray[np.fl
     return (p - t) @ R
 
 
-def project(points_cam: ArrayLike, K: ArrayLike, dist: ArrayLike | None) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+def project(points_cam: ArrayLike, K: ArrayLike,
+            dist: ArrayLike | None) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
     """Pixel coordinates of optical-frame points, ``p = K [R|t] P`` with plumb-bob distortion.
 
     Distortion is applied to the normalised coordinates ``(x, y) = (X/Z, Y/Z)`` exactly as

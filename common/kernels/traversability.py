@@ -32,7 +32,7 @@ def feature_score(value: ArrayLike, critical: float) -> Score:
 
     :param value: feature values (any shape), in the unit of ``critical`` (e.g. [deg] or [m]); NaN = unknown.
     :param critical: value at and above which the score is 0; finite and > 0.
-    :returns: float32 of the shape of ``value``: 1 at 0, 0 at and above ``critical``, NaN where ``value`` is NaN.
+    :returns: float32 of the shape of ``value``: 1 at 0, 0 at and above ``critical``; NaN stays NaN.
     :raises ConfigError: if ``critical`` is not finite and > 0.
     """
     if not (math.isfinite(critical) and critical > 0):
@@ -99,7 +99,7 @@ def appearance_score(class_id: ArrayLike, scores: Sequence[float]) -> Score:
     if ids.dtype == np.uint8:
         lut = np.full(256, np.nan, np.float32)
         lut[:N_CLASSES] = table
-        return lut[ids]
+        return np.asarray(lut[ids], np.float32)
     if np.issubdtype(ids.dtype, np.integer):
         valid = (ids >= 0) & (ids < N_CLASSES)
     elif np.issubdtype(ids.dtype, np.floating):

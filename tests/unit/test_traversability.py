@@ -8,7 +8,7 @@ import pytest
 from common.classes import UNKNOWN, TerrainClass
 from common.errors import ConfigError, GeometryMismatch
 from common.kernels.traversability import appearance_score, feature_score, fuse, geometric_score
-from common.settings import FeatureWeights, Tunables, TraversabilitySettings
+from common.settings import FeatureWeights, TraversabilitySettings, Tunables
 
 NAN = np.nan
 #: Critical values 30 deg, 0.15 m, 0.05 m; weights 0.5 / 0.3 / 0.2.
