@@ -103,9 +103,9 @@ def shifted(grid: NDArray[np.float32], dx: int, dy: int, fill: float = np.nan) -
     return out
 
 
-def check_rigid(T: FloatArray, what: str, tol: float = 1e-3) -> NDArray[np.float64]:
+def check_rigid(T_in: FloatArray, what: str, tol: float = 1e-3) -> NDArray[np.float64]:
     """Return ``T`` as float64 (4, 4) after checking it is a finite rigid transform; else InvalidInput."""
-    T = np.asarray(T, np.float64)
+    T: NDArray[np.float64] = np.asarray(T_in, dtype=np.float64)
     if T.shape != (4, 4):
         raise InvalidInput(what, f"shape {T.shape}, expected (4, 4)", "pose")
     if not np.all(np.isfinite(T)):

@@ -225,7 +225,8 @@ def to_dict(msg: Message) -> dict[str, Any]:
 
 def encode(msg: Message) -> bytes:
     """Serialise a message to one msgpack payload (encoding ``application/msgpack``)."""
-    return msgpack.packb(to_dict(msg), use_bin_type=True)
+    out: bytes = msgpack.packb(to_dict(msg), use_bin_type=True)
+    return out
 
 
 def _bind_shape(name: str, spec: ArraySpec, d: object, dims: dict[str, int]) -> NDArray[Any]:
@@ -234,14 +235,14 @@ def _bind_shape(name: str, spec: ArraySpec, d: object, dims: dict[str, int]) -> 
         concrete = tuple(dims.get(e) if isinstance(e, str) else e for e in shape)
         try:
             a = unpack_array(name, d, spec.dtypes, concrete)
-        except DecodeError as e:
-            if e.kind != "shape":
+        except DecodeError as err:
+            if err.kind != "shape":
                 raise
-            errors.append(e)
+            errors.append(err)
             continue
-        for e, n in zip(shape, a.shape):
-            if isinstance(e, str):
-                dims.setdefault(e, n)
+        for dim, n in zip(shape, a.shape, strict=True):
+            if isinstance(dim, str):
+                dims.setdefault(dim, n)
         return a.astype(spec.as_dtype) if spec.as_dtype and a.dtype.str != spec.as_dtype else a
     want = " or ".join(str(list(s)) for s in spec.shapes)
     raise DecodeError(name + ".shape", want, errors[0].got if errors else None, "shape")

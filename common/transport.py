@@ -110,7 +110,7 @@ class LatestInbox:
         return self.take()
 
     def close(self) -> None:
-        self._sub.undeclare()
+        self._sub.undeclare()  # type: ignore[no-untyped-call]
 
 
 Replier = Callable[[dict[str, str]], tuple[bytes, zenoh.Encoding] | None]
@@ -124,7 +124,7 @@ def queryable(session: zenoh.Session, key: str, reply: Replier) -> zenoh.Queryab
 
     def on_query(query: zenoh.Query) -> None:
         with query:
-            params = dict(query.parameters)
+            params = {str(k): str(v) for k, v in query.parameters}  # type: ignore[attr-defined]
             try:
                 out = reply(params)
             except ValueError as e:

@@ -44,7 +44,8 @@ def unpack_array(field: str, d: object, dtypes: frozenset[str] | tuple[str, ...]
         raise DecodeError(field + ".dtype", f"one of {sorted(dtypes)}", dt, "dtype")
     if not isinstance(shp, list | tuple) or not all(isinstance(n, int) and n >= 0 for n in shp):
         raise DecodeError(field + ".shape", "list of non-negative ints", shp, "shape")
-    if shape is not None and (len(shp) != len(shape) or any(e is not None and e != n for e, n in zip(shape, shp))):
+    if shape is not None and (len(shp) != len(shape)
+                              or any(e is not None and e != n for e, n in zip(shape, shp, strict=True))):
         raise DecodeError(field + ".shape", list(shape), list(shp), "shape")
     if not isinstance(data, bytes | bytearray | memoryview):
         raise DecodeError(field + ".data", "bin", type(data).__name__, "layout")

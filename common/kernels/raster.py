@@ -17,7 +17,7 @@ class CellStats(NamedTuple):
     """
 
     cells: NDArray[np.int64]
-    count: NDArray[np.int64]
+    n_points: NDArray[np.int64]
     sum_z: NDArray[np.float64]
     sum_z2: NDArray[np.float64]
     max_z: NDArray[np.float64]
@@ -36,8 +36,8 @@ def cell_stats(points_odom: NDArray[np.floating], geom: GridGeometry) -> CellSta
     cells, inv = np.unique(flat, return_inverse=True)
     n = len(cells)
     count = np.bincount(inv, minlength=n).astype(np.int64)
-    sum_z = np.bincount(inv, weights=z, minlength=n)
-    sum_z2 = np.bincount(inv, weights=z * z, minlength=n)
+    sum_z = np.bincount(inv, weights=z, minlength=n).astype(np.float64)
+    sum_z2 = np.bincount(inv, weights=z * z, minlength=n).astype(np.float64)
     max_z = np.full(n, -np.inf)
     np.maximum.at(max_z, inv, z)
     return CellStats(cells, count, sum_z, sum_z2, max_z)

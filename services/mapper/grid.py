@@ -49,7 +49,7 @@ class HeightGrid:
         count, mean, m2 = self.count.ravel(), self.mean.ravel(), self.m2.ravel()
         n_a = count[st.cells]
         mean_a = np.where(n_a > 0, mean[st.cells], 0.0)
-        n_b = st.count.astype(np.float64)
+        n_b = st.n_points.astype(np.float64)
         mean_b = st.sum_z / n_b
         m2_b = np.maximum(st.sum_z2 - n_b * mean_b**2, 0.0)
         n = n_a + n_b

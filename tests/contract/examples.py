@@ -4,8 +4,17 @@ from __future__ import annotations
 
 import numpy as np
 
-from common.messages import (Config, GridMap, Health, Image, Message, Odometry, PointCloud, SemanticImage,
-                             StereoPair)
+from common.messages import (
+    Config,
+    GridMap,
+    Health,
+    Image,
+    Message,
+    Odometry,
+    PointCloud,
+    SemanticImage,
+    StereoPair,
+)
 
 STAMP = 1_700_000_000_123_456_789
 

@@ -11,8 +11,16 @@ import numpy as np
 import pytest
 
 from common.errors import DecodeError
-from common.messages import (MESSAGE_TYPES, GridMap, Image, PointCloud, StereoPair, decode, decode_any, encode,
-                             to_dict)
+from common.messages import (
+    MESSAGE_TYPES,
+    GridMap,
+    Image,
+    PointCloud,
+    decode,
+    decode_any,
+    encode,
+    to_dict,
+)
 from tests.contract.examples import examples
 
 GOLDEN = Path(__file__).resolve().parents[1] / "data" / "golden"

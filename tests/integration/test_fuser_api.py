@@ -205,8 +205,11 @@ def test_fleet_health_metrics_and_dashboard(api: TestClient, pub: Callable[[str,
     for name in ("mapper", "segmenter"):
         h = Health(stamp_ns=time.time_ns(), frame_id="", service=name, status="ok", sensors={},
                    counters={"received": 3}, config_version=1, detail="")
-        wait_for(lambda: (pub(keys.health("robot", name), encode(h)),
-                          api.get("/health").json()["services"][name]["status"] == "ok")[1], 5.0, 0.1)
+        def heard(name: str = name, h: Health = h) -> bool:
+            pub(keys.health("robot", name), encode(h))
+            return bool(api.get("/health").json()["services"][name]["status"] == "ok")
+
+        wait_for(heard, 5.0, 0.1, f"{name} in the fleet health")
     body = api.get("/health").json()
     assert set(body["services"]) == {"segmenter", "mapper", "fuser"}
     metrics = api.get("/metrics").text

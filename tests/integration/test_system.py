@@ -15,7 +15,11 @@ import httpx
 import numpy as np
 import pytest
 
-from common.messages import GridMap, decode
+from common import keys
+from common.gridmap import geometry_of
+from common.messages import GridMap, PointCloud, decode, encode
+from common.settings import ZenohSettings
+from common.transport import MSGPACK, get_bytes, open_session
 from tests.conftest import REPO, free_port, wait_for
 
 pytestmark = pytest.mark.slow
@@ -43,10 +47,11 @@ class Running:
 
 
 def start(tmp: Path, *args: str) -> Running:
+    """``./dev up`` (the README's first command) on free ports; the test run has installed .venv."""
     api_port, router_port = free_port(), free_port()
     env = {**os.environ, "TTA_API_TOKEN": "system-test", "PYTHONUNBUFFERED": "1"}
     router = f"tcp/127.0.0.1:{router_port}"
-    proc = subprocess.Popen([sys.executable, "-m", "tta.cli", "up", "--api", f"127.0.0.1:{api_port}",
+    proc = subprocess.Popen([str(REPO / "dev"), "up", "--api", f"127.0.0.1:{api_port}",
                              "--router", router, "--state-dir", str(tmp), *args],
                             cwd=REPO, env=env, stdout=open(tmp / "up.log", "wb"), stderr=subprocess.STDOUT)
     return Running(proc, f"http://127.0.0.1:{api_port}", router)
@@ -107,7 +112,32 @@ def test_a_crashed_service_is_restarted(system: Running) -> None:
     wait_for(lambda: all_ok(system.api), 30.0, 0.5, "the mapper ok again")
 
 
-@pytest.mark.skipif(not CONTRACT_CHECK.exists() and not os.environ.get("CI"), reason="shared/tools/contract_check.py is not beside the repo")
+def test_no_sim_takes_a_cloud_from_an_outside_client(system_no_sim: Running) -> None:
+    wait_for(lambda: get_json(system_no_sim.api + "/health"), 30.0, 0.5, "the fuser's API")
+    with open_session(ZenohSettings(mode="client", connect=[system_no_sim.router])) as s:
+        rng = np.random.default_rng(1)
+        pts = np.c_[rng.uniform(1.0, 2.0, (5000, 2)), np.full(5000, 0.42)].astype(np.float32)
+        msg = PointCloud(stamp_ns=time.time_ns(), frame_id="odom", sensor="front", kind="lidar", points=pts,
+                         T_odom_sensor=np.eye(4))
+
+        def elevation_at_patch() -> float | None:
+            s.put(keys.lidar("robot", "front"), encode(msg), encoding=MSGPACK)
+            got = get_bytes(s, keys.map_key("robot", "elevation") + "?layers=elevation", 2.0)
+            if not got:
+                return None
+            m = decode(got[0][1], GridMap)
+            ix, iy = geometry_of(m).index_of(np.array([1.5, 1.5]))
+            v = float(m.layers["elevation"][int(ix), int(iy)])
+            return v if np.isfinite(v) else None
+
+        assert wait_for(elevation_at_patch, 20.0, 0.3, "the cloud on the map") == pytest.approx(0.42, abs=1e-4)
+        m = decode(get_bytes(s, keys.map_key("robot", "elevation"), 2.0)[0][1], GridMap)
+        ix, iy = geometry_of(m).index_of(np.array([-1.5, -1.5]))
+        assert np.isnan(m.layers["elevation"][int(ix), int(iy)])
+
+
+@pytest.mark.skipif(not CONTRACT_CHECK.exists() and not os.environ.get("CI"),
+                    reason="shared/tools/contract_check.py is not beside the repo (CI always has it)")
 def test_no_sim_passes_the_contract_check(system_no_sim: Running) -> None:
     wait_for(lambda: get_json(system_no_sim.api + "/health"), 30.0, 0.5, "the fuser's API")
     out = subprocess.run([sys.executable, str(CONTRACT_CHECK), system_no_sim.router], capture_output=True,

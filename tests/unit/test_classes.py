@@ -4,7 +4,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from common.classes import COLORS_RGB, DENSE, NAMES, UNKNOWN, TerrainClass, colorize, density, labels_from_colors
+from common.classes import (
+    COLORS_RGB,
+    DENSE,
+    NAMES,
+    UNKNOWN,
+    TerrainClass,
+    colorize,
+    density,
+    labels_from_colors,
+)
 
 
 def test_colour_table_is_the_papers() -> None:
