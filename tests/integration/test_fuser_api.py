@@ -86,6 +86,16 @@ def fused(api: TestClient, min_seq: int = 0) -> GridMap | None:
     return m if m.seq >= min_seq else None
 
 
+def settled(api: TestClient) -> GridMap:
+    """The fused map once no more updates are in flight (same seq over 0.3 s)."""
+    def same_twice() -> GridMap | None:
+        a = fused(api)
+        time.sleep(0.3)
+        b = fused(api)
+        return b if a is not None and b is not None and a.seq == b.seq else None
+    return wait_for(same_twice, 5.0, 0.0, "a settled fused map")
+
+
 def feed_elevation(api: TestClient, pub: Callable[[str, bytes], None], step_m: float = 0.05) -> GridMap:
     before = fused(api)
     seq = before.seq + 1 if before else 1
@@ -157,8 +167,11 @@ def test_valid_patch_changes_the_next_map_is_published_and_survives_restart(
     v0 = api.get("/config").json()["version"]
     r = api.patch("/config", json={"traversability": {"step_critical_m": 0.1}}, headers=AUTH)
     assert r.status_code == 200 and r.json()["version"] == v0 + 1
-    m1 = wait_for(lambda: fused(api, m0.seq + 1), 5.0, what="a map fused with the new config")
-    assert m1.layers[L.T_STEP][5, 5] == pytest.approx(1 - 0.05 / 0.1, abs=1e-5)
+    def refused() -> GridMap | None:  # the PATCH alone triggers a new fusion, no new input needed
+        m = fused(api, m0.seq + 1)
+        return m if m is not None and abs(m.layers[L.T_STEP][5, 5] - (1 - 0.05 / 0.1)) < 1e-5 else None
+
+    wait_for(refused, 5.0, what="a map fused with the new config")
     cfg = decode(get_bytes(client(), keys.config("robot"), 3.0)[0][1], Config)
     assert cfg.version == v0 + 1 and cfg.body["traversability"]["step_critical_m"] == 0.1
     api.__exit__(None, None, None)
@@ -221,7 +234,8 @@ def test_fleet_health_metrics_and_dashboard(api: TestClient, pub: Callable[[str,
 
 
 def test_bad_messages_are_counted_and_change_nothing(api: TestClient, pub: Callable[[str, bytes], None]) -> None:
-    m0 = feed_elevation(api, pub)
+    feed_elevation(api, pub)
+    m0 = settled(api)
     pub(keys.map_key("robot", "elevation"), b"garbage")
     pub(keys.semantic("robot", "front"), b"\x93\x01\x02")
     wait_for(lambda: api.get("/health").json()["services"]["fuser"]["counters"].get("rejected", 0) >= 2, 5.0)
