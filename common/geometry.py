@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -16,6 +17,7 @@ from numpy.typing import NDArray
 from common.errors import GeometryMismatch, InvalidInput
 
 FloatArray = NDArray[np.floating]
+A = TypeVar("A", bound=NDArray[Any])
 
 
 @dataclass(frozen=True)
@@ -86,13 +88,13 @@ class GridGeometry:
         return int(round(dx)), int(round(dy))
 
 
-def shifted(grid: NDArray[np.float32], dx: int, dy: int, fill: float = np.nan) -> NDArray[np.float32]:
+def shifted(grid: A, dx: int, dy: int, fill: float = np.nan) -> A:
     """Content of ``grid`` re-indexed for an origin moved by (dx, dy) cells; cells that enter get ``fill``.
 
     ``out[ix, iy] = grid[ix + dx, iy + dy]`` where that index exists.
     """
     nx, ny = grid.shape[:2]
-    out = np.full_like(grid, fill)
+    out: A = np.full_like(grid, fill)
     if abs(dx) >= nx or abs(dy) >= ny:
         return out
     src_x = slice(max(dx, 0), nx + min(dx, 0))

@@ -1,0 +1,190 @@
+"""The probabilistic robot-centric elevation map (after Fankhauser et al. 2018), vectorised per scan.
+
+Per cell: height ``h`` and variance ``var`` (NaN = unknown). One scan is first reduced per cell:
+the points within ``top_band_sigmas`` point-sigmas of the cell's highest point form the cell's top
+surface (a wheel meets the top; an obstacle edge is not averaged with the ground beside it), and
+their inverse-variance mean ``z`` with variance ``1 / sum(1/var_i)`` is the cell's measurement.
+Then, per cell, with ``d = (z - h) / sqrt(var + var_z)``:
+
+- unknown cell, or ``d > mahalanobis_threshold`` (a taller surface): the cell takes the measurement;
+- ``d < -mahalanobis_threshold`` (far below): kept only as evidence, the cell's variance grows by
+  ``multi_height_noise_m2`` so a persistent change is accepted after a few scans;
+- otherwise the 1-D Kalman update ``h = (var_z h + var z) / (var + var_z)``, ``var = var var_z / (var + var_z)``.
+
+Variances are clamped to [min, max]; a cell past the maximum stays in the map at the maximum
+(uncertain), it is not deleted. Before a LiDAR scan is fused, cells that its rays pass through
+below their surface are cleared (moving obstacles vanish within one scan). The map moves with the
+robot in whole cells, keeping the overlap.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from common import layers as L
+from common.geometry import GridGeometry, shifted
+from common.kernels.visibility import lowest_ray_height
+
+F32 = NDArray[np.float32]
+
+
+@dataclass(frozen=True)
+class ElevationParams:
+    """Map size and filter constants (units in the names)."""
+
+    resolution_m: float = 0.05
+    length_m: tuple[float, float] = (10.0, 10.0)
+    min_variance_m2: float = 1e-4
+    max_variance_m2: float = 0.25
+    mahalanobis_threshold: float = 2.5
+    multi_height_noise_m2: float = 4e-4
+    top_band_sigmas: float = 5.0
+    visibility_margin_m: float = 0.1
+    visibility_bin_deg: float = 0.5
+    visibility_window_m: float = 2.0
+
+
+class ScanStats(NamedTuple):
+    """What one integration did."""
+
+    cells: int
+    reset: int
+    below: int
+    cleared: int
+
+
+class ElevationMap:
+    """Height, variance, point count, source bits and update time per cell of a moving grid."""
+
+    def __init__(self, params: ElevationParams, center_xy_m: tuple[float, float] = (0.0, 0.0),
+                 frame_id: str = "odom") -> None:
+        self.params = params
+        self.geom = GridGeometry.centered(center_xy_m, params.length_m, params.resolution_m, frame_id)
+        n = self.geom.shape
+        self.h = np.full(n, np.nan, np.float32)
+        self.var = np.full(n, np.nan, np.float32)
+        self.n_points = np.zeros(n, np.float32)
+        self.sources = np.zeros(n, np.uint32)
+        self.updated_s = np.full(n, np.nan, np.float64)
+
+    # --- motion ---------------------------------------------------------------------------------
+    def recenter(self, center_xy_m: tuple[float, float]) -> bool:
+        """Move the grid (whole cells) to be centred at ``center_xy_m``; cells that enter are unknown."""
+        g = self.geom
+        new = GridGeometry.centered(center_xy_m, g.length_m, g.resolution_m, g.frame_id)
+        dx, dy = g.shift_cells(new)
+        if dx == 0 and dy == 0:
+            return False
+        self.h, self.var = shifted(self.h, dx, dy), shifted(self.var, dx, dy)
+        self.n_points = shifted(self.n_points, dx, dy, 0.0)
+        self.sources = shifted(self.sources, dx, dy, 0)
+        self.updated_s = shifted(self.updated_s, dx, dy)
+        self.geom = new
+        return True
+
+    def grow_variance(self, delta_m2: float) -> None:
+        """Process update: every known cell becomes less certain by ``delta_m2`` (robot motion, time)."""
+        if delta_m2 > 0:
+            self.var = np.minimum(self.var + np.float32(delta_m2), np.float32(self.params.max_variance_m2))
+
+    # --- measurement ----------------------------------------------------------------------------
+    def integrate(self, points: NDArray[np.floating], variances: NDArray[np.floating], now_s: float,
+                  source_bit: int = 0, ray_origin: NDArray[np.floating] | None = None) -> ScanStats:
+        """Fuse one scan: (N, 3) points [m, map frame] with per-point height variances [m^2].
+
+        ``ray_origin`` (the sensor position) enables clearing along the scan's rays. Order-independent.
+        """
+        cleared = self.clear_seen_through(ray_origin, points) if ray_origin is not None else 0
+        cells, z, var_z, count = self.reduce_scan(points, variances)
+        if len(cells) == 0:
+            return ScanStats(0, 0, 0, cleared)
+        reset, below = self._fuse(cells, z, var_z)
+        self.n_points.ravel()[cells] += count
+        self.sources.ravel()[cells] |= np.uint32(1 << source_bit)
+        self.updated_s.ravel()[cells] = now_s
+        return ScanStats(len(cells), reset, below, cleared)
+
+    def reduce_scan(self, points: NDArray[np.floating], variances: NDArray[np.floating]
+                    ) -> tuple[NDArray[np.int64], F32, F32, F32]:
+        """Per-cell top-surface measurement of one scan: (flat cell index, z, var_z, point count)."""
+        g = self.geom
+        p = np.asarray(points, np.float32)
+        ix, iy = g.index_of(p[:, :2])
+        inside = g.contains(ix, iy)
+        flat = (ix * g.shape[1] + iy)[inside]
+        z = p[inside, 2].astype(np.float64)
+        var = np.maximum(np.asarray(variances, np.float64)[inside], self.params.min_variance_m2 * 1e-2)
+        size = g.shape[0] * g.shape[1]
+        zmax = np.full(size, -np.inf)
+        np.maximum.at(zmax, flat, z)
+        top = z >= zmax[flat] - self.params.top_band_sigmas * np.sqrt(var)
+        w = np.where(top, 1.0 / var, 0.0)
+        W = np.bincount(flat, weights=w, minlength=size)
+        cells = np.flatnonzero(W > 0)
+        zsum = np.bincount(flat, weights=w * z, minlength=size)[cells]
+        count = np.bincount(flat, weights=top.astype(np.float64), minlength=size)[cells]
+        return cells, (zsum / W[cells]).astype(np.float32), (1.0 / W[cells]).astype(np.float32), \
+            count.astype(np.float32)
+
+    def _fuse(self, cells: NDArray[np.int64], z: F32, var_z: F32) -> tuple[int, int]:
+        p = self.params
+        h, var = self.h.ravel(), self.var.ravel()
+        h0, v0 = h[cells], var[cells]
+        empty = np.isnan(h0)
+        d = (z - h0) / np.sqrt(v0 + var_z)
+        higher = empty | (d > p.mahalanobis_threshold)
+        lower = ~empty & (d < -p.mahalanobis_threshold)
+        k_h = (var_z * h0 + v0 * z) / (v0 + var_z)
+        k_v = v0 * var_z / (v0 + var_z)
+        new_h = np.where(higher, z, np.where(lower, h0, k_h))
+        new_v = np.where(higher, var_z, np.where(lower, v0 + p.multi_height_noise_m2, k_v))
+        h[cells] = new_h
+        var[cells] = np.clip(new_v, p.min_variance_m2, p.max_variance_m2)
+        return int(np.count_nonzero(higher & ~empty)), int(np.count_nonzero(lower))
+
+    def clear_seen_through(self, origin: NDArray[np.floating], points: NDArray[np.floating]) -> int:
+        """Clear the cells whose surface a ray of this scan passed clearly below; returns how many.
+
+        Only cells standing above the lowest surface within ``visibility_window_m`` are candidates
+        (obstacles, not the ground a ray grazes), which keeps the test cheap.
+        """
+        p = self.params
+        low = _local_min(self.h, max(1, int(round(p.visibility_window_m / (2 * p.resolution_m)))))
+        cand = np.flatnonzero((self.h - low > p.visibility_margin_m).ravel())
+        if len(cand) == 0 or len(points) == 0:
+            return 0
+        x, y = self.geom.cell_centers()
+        q = np.stack([x.ravel()[cand], y.ravel()[cand]], axis=1)
+        ray_z = lowest_ray_height(np.asarray(origin), np.asarray(points), q, p.visibility_bin_deg,
+                                  beyond_m=2 * p.resolution_m, step_m=p.resolution_m)
+        h = self.h.ravel()[cand]
+        sigma = np.sqrt(self.var.ravel()[cand])
+        gone = cand[h - np.maximum(3.0 * sigma, p.visibility_margin_m) > ray_z]
+        for a, fill in ((self.h, np.nan), (self.var, np.nan), (self.n_points, 0.0), (self.sources, 0),
+                        (self.updated_s, np.nan)):
+            a.ravel()[gone] = fill
+        return len(gone)
+
+    # --- output ---------------------------------------------------------------------------------
+    def layers(self, now_s: float) -> dict[str, F32]:
+        """The map's base layers: elevation, variance, n_points, sources, age_s (NaN = unknown)."""
+        known = np.isfinite(self.h)
+        return {
+            L.ELEVATION: self.h.copy(),
+            L.VARIANCE: self.var.copy(),
+            L.N_POINTS: np.where(known, self.n_points, np.nan).astype(np.float32),
+            L.SOURCES: np.where(known, self.sources, np.nan).astype(np.float32),
+            L.AGE_S: (now_s - self.updated_s).astype(np.float32),
+        }
+
+
+def _local_min(h: F32, radius_cells: int) -> F32:
+    """Lowest known height within a (2r+1)^2 window (unknown cells do not count; +inf if none)."""
+    filled = np.where(np.isnan(h), np.float32(np.inf), h).astype(np.float32)
+    kernel = np.ones((2 * radius_cells + 1, 2 * radius_cells + 1), np.uint8)
+    return np.asarray(cv2.erode(filled, kernel, borderType=cv2.BORDER_REPLICATE), np.float32)
