@@ -1,0 +1,167 @@
+"""The probabilistic elevation map: every branch of the height update with hand-computed values."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from common.elevation import ElevationMap, ElevationParams
+from common.kernels.noise import lidar_variance, pose_variance, stereo_variance
+
+P = ElevationParams(resolution_m=0.1, length_m=(2.0, 2.0), min_variance_m2=1e-6, max_variance_m2=1.0,
+                    mahalanobis_threshold=2.5, multi_height_noise_m2=4e-4)
+
+
+def at(m: ElevationMap, x: float, y: float) -> tuple[float, float]:
+    ix, iy = m.geom.index_of(np.array([x, y]))
+    return float(m.h[ix, iy]), float(m.var[ix, iy])
+
+
+def one(x: float, y: float, z: float) -> np.ndarray:
+    return np.array([[x, y, z]], np.float32)
+
+
+def test_unknown_cell_takes_the_measurement() -> None:
+    m = ElevationMap(P)
+    m.integrate(one(0.3, 0.2, 0.2), np.array([0.01]), now_s=0.0)
+    assert at(m, 0.3, 0.2) == pytest.approx((0.2, 0.01))
+    assert np.isnan(at(m, -0.5, -0.5)[0])  # the rest stays unknown
+    assert np.count_nonzero(np.isfinite(m.h)) == 1
+
+
+def test_inlier_is_a_kalman_update() -> None:
+    m = ElevationMap(P)
+    m.integrate(one(0, 0, 0.0), np.array([0.01]), 0.0)
+    m.integrate(one(0, 0, 0.1), np.array([0.01]), 0.0)  # d = 0.1 / sqrt(0.02) = 0.71
+    assert at(m, 0, 0) == pytest.approx((0.05, 0.005))
+    m.integrate(one(0, 0, 0.2), np.array([0.005]), 0.0)  # (0.005*0.05 + 0.005*0.2) / 0.01
+    assert at(m, 0, 0) == pytest.approx((0.125, 0.0025))
+
+
+def test_a_much_higher_measurement_resets_the_cell_to_the_taller_surface() -> None:
+    m = ElevationMap(P)
+    m.integrate(one(0, 0, 0.0), np.array([1e-4]), 0.0)
+    stats = m.integrate(one(0, 0, 0.5), np.array([2e-4]), 0.0)  # d = 0.5 / sqrt(3e-4) = 28.9
+    assert at(m, 0, 0) == pytest.approx((0.5, 2e-4))
+    assert stats.reset == 1
+
+
+def test_a_much_lower_measurement_only_grows_the_variance() -> None:
+    m = ElevationMap(P)
+    m.integrate(one(0, 0, 0.5), np.array([1e-4]), 0.0)
+    stats = m.integrate(one(0, 0, 0.0), np.array([1e-4]), 0.0)
+    assert at(m, 0, 0) == pytest.approx((0.5, 1e-4 + 4e-4))
+    assert stats.below == 1
+    # repeated evidence widens the gate until the lower surface is accepted (d < 2.5 once var > 0.04 - 1e-4)
+    for _ in range(120):
+        m.integrate(one(0, 0, 0.0), np.array([1e-4]), 0.0)
+    assert at(m, 0, 0)[0] < 0.01
+
+
+def test_variances_are_clamped_and_uncertain_cells_are_kept() -> None:
+    p = ElevationParams(resolution_m=0.1, length_m=(2.0, 2.0), min_variance_m2=1e-4, max_variance_m2=0.01)
+    m = ElevationMap(p)
+    m.integrate(np.array([[0, 0, 0.0], [0.5, 0, 0.0]], np.float32), np.array([1e-8, 1.0]), 0.0)
+    assert at(m, 0, 0)[1] == pytest.approx(1e-4) and at(m, 0.5, 0)[1] == pytest.approx(0.01)
+    m.grow_variance(5.0)  # far past the bound: still in the map, at the bound
+    assert at(m, 0, 0) == pytest.approx((0.0, 0.01))
+    assert np.isnan(at(m, -0.5, 0)[1])  # unknown stays unknown
+
+
+def test_a_cell_holds_the_top_surface_not_the_mean_of_an_edge() -> None:
+    m = ElevationMap(P)
+    # one cell straddling a 15 cm edge: 10 ground points and 10 on top, sigma 1 cm
+    pts = np.array([[0.02, 0.0, 0.0]] * 10 + [[-0.02, 0.0, 0.15]] * 10, np.float32)
+    m.integrate(pts, np.full(20, 1e-4), 0.0)
+    assert at(m, 0, 0)[0] == pytest.approx(0.15)
+    assert at(m, 0, 0)[1] == pytest.approx(1e-5)  # 10 points of 1e-4 in the top band
+
+
+def test_points_of_a_scan_are_reduced_by_inverse_variance() -> None:
+    m = ElevationMap(P)
+    m.integrate(np.array([[0, 0, 0.0], [0, 0, 0.03]], np.float32), np.array([1e-4, 2e-4]), 0.0)
+    # weights 1e4 and 5e3: z = (0 * 1e4 + 0.03 * 5e3) / 1.5e4 = 0.01, var = 1 / 1.5e4
+    assert at(m, 0, 0) == pytest.approx((0.01, 1 / 1.5e4))
+
+
+def test_integration_is_order_independent_within_a_scan() -> None:
+    rng = np.random.default_rng(3)
+    pts = np.c_[rng.uniform(-0.9, 0.9, (500, 2)), rng.normal(0, 0.05, 500)].astype(np.float32)
+    var = rng.uniform(1e-4, 1e-3, 500)
+    a, b = ElevationMap(P), ElevationMap(P)
+    a.integrate(pts, var, 0.0)
+    perm = rng.permutation(500)
+    b.integrate(pts[perm], var[perm], 0.0)
+    assert np.allclose(a.h, b.h, equal_nan=True, atol=1e-6) and np.allclose(a.var, b.var, equal_nan=True)
+
+
+def test_points_outside_the_map_are_ignored() -> None:
+    m = ElevationMap(P)
+    stats = m.integrate(one(5.0, 0.0, 1.0), np.array([1e-4]), 0.0)
+    assert stats.cells == 0 and not np.isfinite(m.h).any()
+
+
+def test_recentering_keeps_the_overlap_and_clears_what_enters() -> None:
+    m = ElevationMap(P)
+    m.integrate(one(0.5, 0.5, 0.3), np.array([1e-4]), 0.0)
+    assert m.recenter((0.3, -0.2))
+    assert at(m, 0.5, 0.5) == pytest.approx((0.3, 1e-4))  # same world point, new index
+    assert m.geom.center_xy_m == pytest.approx((0.3, -0.2))
+    assert not np.isfinite(m.h[:, :2]).any()  # the columns that entered at -y are unknown
+    assert not m.recenter((0.31, -0.21))  # less than one cell: nothing moves
+
+
+def lidar_ring(origin: np.ndarray, heights: dict[tuple[float, float], float]) -> np.ndarray:
+    """Rays from ``origin`` to every cell centre of a 2 m square at ground level (a dense fan)."""
+    g = np.arange(20) * 0.1 - 1.0  # the cell centres of a 2 m map at 0.1 m
+    x, y = np.meshgrid(g, g, indexing="ij")
+    z = np.zeros_like(x)
+    for (cx, cy), h in heights.items():
+        z[np.isclose(x, cx) & np.isclose(y, cy)] = h
+    return np.c_[x.ravel(), y.ravel(), z.ravel()].astype(np.float32)
+
+
+def test_a_ray_through_an_obstacle_clears_it_in_one_scan() -> None:
+    p = ElevationParams(resolution_m=0.1, length_m=(2.0, 2.0), visibility_window_m=1.0)
+    m = ElevationMap(p)
+    origin = np.array([-1.0, 0.0, 0.8])
+    pole = {(0.2, 0.0): 1.5}
+    m.integrate(lidar_ring(origin, pole), np.full(400, 1e-4), 0.0)
+    assert at(m, 0.2, 0.0)[0] == pytest.approx(1.5)
+    # the pole is gone: the next scan's rays to the ground behind it pass through where it stood
+    stats = m.integrate(lidar_ring(origin, {}), np.full(400, 1e-4), 1.0, ray_origin=origin)
+    assert stats.cleared >= 1
+    assert at(m, 0.2, 0.0)[0] == pytest.approx(0.0, abs=1e-6)
+    assert np.nanmax(m.h) < 0.01  # and no ground cell was cleared and left unknown
+    assert np.isfinite(m.h).sum() == 400
+
+
+def test_ground_is_not_cleared_by_grazing_rays() -> None:
+    m = ElevationMap(ElevationParams(resolution_m=0.1, length_m=(2.0, 2.0)))
+    origin = np.array([0.0, 0.0, 0.8])
+    scan = lidar_ring(origin, {})
+    m.integrate(scan, np.full(400, 1e-4), 0.0, ray_origin=origin)
+    stats = m.integrate(scan, np.full(400, 1e-4), 0.0, ray_origin=origin)
+    assert stats.cleared == 0 and np.isfinite(m.h).sum() == 400
+
+
+def test_lidar_variance_follows_the_ray_geometry() -> None:
+    o = np.zeros(3)
+    pts = np.array([[0, 0, -2.0], [10.0, 0, 0]])
+    var = lidar_variance(pts, o, range_sigma_m=0.03, angular_sigma_rad=0.001)
+    assert var[0] == pytest.approx(0.03**2)  # straight down: range noise is height noise
+    assert var[1] == pytest.approx((10 * 0.001) ** 2)  # level: only the angular term
+
+
+def test_stereo_variance_is_the_zed_formula_for_a_vertical_ray() -> None:
+    o = np.array([0, 0, 2.0])
+    var = stereo_variance(np.array([[0, 0, 0.0]]), o, np.array([2.0]), focal_px=500.0, baseline_m=0.12,
+                          disparity_sigma_px=0.15)
+    assert var[0] == pytest.approx((2.0**2 * 0.15 / (500 * 0.12)) ** 2, rel=1e-5)
+
+
+def test_pose_variance_propagates_roll_and_pitch() -> None:
+    cov = np.diag([0, 0, 1e-4, 1e-4, 4e-4, 0.0])
+    var = pose_variance(np.array([[2.0, 3.0, 0.0]]), np.zeros(3), cov)
+    # J = [0, 0, 1, dy=3, -dx=-2, 0]: 1e-4 + 9e-4 + 4 * 4e-4
+    assert var[0] == pytest.approx(1e-4 + 9e-4 + 16e-4)
