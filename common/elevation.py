@@ -112,24 +112,21 @@ class ElevationMap:
     def reduce_scan(self, points: NDArray[np.floating], variances: NDArray[np.floating]
                     ) -> tuple[NDArray[np.int64], F32, F32, F32]:
         """Per-cell top-surface measurement of one scan: (flat cell index, z, var_z, point count)."""
-        g = self.geom
+        size = self.geom.shape[0] * self.geom.shape[1]
         p = np.asarray(points, np.float32)
-        ix, iy = g.index_of(p[:, :2])
-        inside = g.contains(ix, iy)
-        flat = (ix * g.shape[1] + iy)[inside]
-        z = p[inside, 2].astype(np.float64)
-        var = np.maximum(np.asarray(variances, np.float64)[inside], self.params.min_variance_m2 * 1e-2)
-        size = g.shape[0] * g.shape[1]
-        zmax = np.full(size, -np.inf)
+        flat = _flat_index(p, self.geom)  # points outside the grid go to the extra bin ``size``
+        z = p[:, 2]
+        var = np.maximum(np.asarray(variances, np.float32), np.float32(self.params.min_variance_m2 * 1e-2))
+        zmax = np.full(size + 1, -np.inf, np.float32)
         np.maximum.at(zmax, flat, z)
-        top = z >= zmax[flat] - self.params.top_band_sigmas * np.sqrt(var)
-        w = np.where(top, 1.0 / var, 0.0)
-        W = np.bincount(flat, weights=w, minlength=size)
+        top = z >= zmax[flat] - np.float32(self.params.top_band_sigmas) * np.sqrt(var)
+        w = np.where(top, np.float32(1.0) / var, np.float32(0.0))
+        W = np.bincount(flat, weights=w, minlength=size + 1)[:size]
         cells = np.flatnonzero(W > 0)
-        zsum = np.bincount(flat, weights=w * z, minlength=size)[cells]
-        count = np.bincount(flat, weights=top.astype(np.float64), minlength=size)[cells]
-        return cells, (zsum / W[cells]).astype(np.float32), (1.0 / W[cells]).astype(np.float32), \
-            count.astype(np.float32)
+        zsum = np.bincount(flat, weights=w * z, minlength=size + 1)[cells]
+        count = np.bincount(flat, weights=top, minlength=size + 1)[cells]
+        Wc = W[cells]
+        return cells, (zsum / Wc).astype(np.float32), (1.0 / Wc).astype(np.float32), count.astype(np.float32)
 
     def _fuse(self, cells: NDArray[np.int64], z: F32, var_z: F32) -> tuple[int, int]:
         p = self.params
@@ -188,3 +185,15 @@ def _local_min(h: F32, radius_cells: int) -> F32:
     filled = np.where(np.isnan(h), np.float32(np.inf), h).astype(np.float32)
     kernel = np.ones((2 * radius_cells + 1, 2 * radius_cells + 1), np.uint8)
     return np.asarray(cv2.erode(filled, kernel, borderType=cv2.BORDER_REPLICATE), np.float32)
+
+
+def _flat_index(p: F32, g: GridGeometry) -> NDArray[np.int64]:
+    """Flat cell index ``ix * ny + iy`` of each point (nearest cell centre); ``nx * ny`` when outside."""
+    nx, ny = g.shape
+    inv = np.float32(1.0 / g.resolution_m)
+    fx = (p[:, 0] - np.float32(g.origin_xy_m[0])) * inv + np.float32(0.5)
+    fy = (p[:, 1] - np.float32(g.origin_xy_m[1])) * inv + np.float32(0.5)
+    inside = (fx >= 0) & (fx < nx) & (fy >= 0) & (fy < ny)
+    flat = fx.astype(np.int64) * ny + fy.astype(np.int64)  # truncation = floor where inside (fx >= 0)
+    flat[~inside] = nx * ny
+    return flat

@@ -100,6 +100,18 @@ def cmd_sim(a: argparse.Namespace) -> int:
     return int(sim_main(a.rest))
 
 
+def cmd_bench(a: argparse.Namespace) -> int:
+    from tta.bench import main as bench_main
+
+    return bench_main([a.what] + (["--quick"] if a.quick else []))
+
+
+def cmd_map(a: argparse.Namespace) -> int:
+    from services.mapper.offline import main as map_main
+
+    return int(map_main(a.rest))
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="tta", description="Real-time terrain traversability.")
     sub = p.add_subparsers(dest="verb", required=True)
@@ -118,6 +130,14 @@ def parser() -> argparse.ArgumentParser:
     s = sub.add_parser("sim", help="run only the synthetic sensor source (options: see tta sim -- --help)")
     s.add_argument("rest", nargs=argparse.REMAINDER)
     s.set_defaults(fn=cmd_sim)
+    b = sub.add_parser("bench", help="speed benchmarks on this machine (JSON + table)")
+    b.add_argument("what", choices=["mapper"])
+    b.add_argument("--quick", action="store_true", help="smoke run: few repeats, 100k-point cloud")
+    b.set_defaults(fn=cmd_bench)
+    mp = sub.add_parser("map", help="offline: map recorded point clouds (tta map FILE... -o OUT)",
+                        add_help=False)
+    mp.add_argument("rest", nargs=argparse.REMAINDER)
+    mp.set_defaults(fn=cmd_map)
     return p
 
 
