@@ -109,6 +109,15 @@ class ClassScores(BaseModel):
     low_grass: float = _score("low_grass")
 
 
+class AppearanceSettings(BaseModel):
+    """How per-cell class evidence from the cameras accumulates and fades."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    half_life_s: float = Field(2.0, gt=0.0, description="class evidence halves every this many seconds [s]")
+    min_evidence: float = Field(0.05, ge=0.0, description="cells with less total evidence have no class")
+
+
 class SegmenterTunables(BaseModel):
     """The density switch: tier thresholds (shares of dense-class pixels), hysteresis and dwell."""
 
@@ -134,6 +143,7 @@ class Tunables(BaseModel):
     traversability: TraversabilitySettings = TraversabilitySettings()
     fusion: FusionSettings = FusionSettings()
     class_scores: ClassScores = ClassScores()
+    appearance: AppearanceSettings = AppearanceSettings()
     segmenter: SegmenterTunables = SegmenterTunables()
 
     def class_score_table(self) -> list[float]:

@@ -14,11 +14,13 @@ import zenoh
 from common import keys
 from common import layers as L
 from common.errors import TerrainError
+from common.geometry import GridGeometry, shifted
 from common.gridmap import geometry_of
+from common.kernels import evidence
 from common.kernels.semantic import label_cells
 from common.kernels.traversability import appearance_score, fuse, geometric_score
 from common.messages import Config, GridMap, Health, SemanticImage, decode, encode
-from common.settings import Tunables
+from common.settings import AppearanceSettings, Tunables
 from common.transport import MSGPACK, LatestInbox, publisher, queryable
 from services.fuser.config_store import ConfigStore
 from services.fuser.settings import FuserSettings
@@ -36,23 +38,63 @@ class Seen:
     t_recv: float
 
 
-def fuse_maps(elev: GridMap, semantics: list[SemanticImage], t: Tunables) -> dict[str, np.ndarray]:
-    """All fused layers for one elevation map and the fresh semantic images (oldest first)."""
+def label_frames(elev: GridMap, semantics: list[SemanticImage]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(class_id, confidence) per cell for each semantic image (NaN where that camera saw nothing)."""
+    geom = geometry_of(elev)
+    out = []
+    for s in semantics:
+        lab = label_cells(elev.layers[L.ELEVATION], geom, s.classes, s.confidence, s.K, s.dist, s.T_odom_camera)
+        out.append((lab.class_id, lab.confidence))
+    return out
+
+
+def score_layers(elev: GridMap, class_id: np.ndarray, class_conf: np.ndarray, t: Tunables,
+                 cameras_fresh: bool) -> dict[str, np.ndarray]:
+    """T_g from the features, T_a from the classes, T_f by the fusion mode (geometry alone without cameras)."""
     ly = elev.layers
     g = geometric_score(ly[L.SLOPE_DEG], ly[L.STEP_M], ly[L.ROUGHNESS_M], t.traversability)
-    geom = geometry_of(elev)
-    cid = np.full(elev.shape, np.nan, np.float32)
-    conf = np.full(elev.shape, np.nan, np.float32)
-    for s in semantics:
-        lab = label_cells(ly[L.ELEVATION], geom, s.classes, s.confidence, s.K, s.dist, s.T_odom_camera)
-        seen = np.isfinite(lab.class_id)
-        cid[seen], conf[seen] = lab.class_id[seen], lab.confidence[seen]
-    t_a = appearance_score(cid, t.class_score_table())
+    if cameras_fresh:
+        t_a = appearance_score(class_id, t.class_score_table())
+    else:
+        t_a = np.full(elev.shape, np.nan, np.float32)
     f = t.fusion
     t_f = fuse(g.t_geometric, t_a, f.mode, f.w_geometric, f.w_appearance)
     return {L.T_SLOPE: g.t_slope, L.T_STEP: g.t_step, L.T_ROUGHNESS: g.t_roughness,
-            L.T_GEOMETRIC: g.t_geometric, L.CLASS_ID: cid, L.CLASS_CONFIDENCE: conf,
+            L.T_GEOMETRIC: g.t_geometric, L.CLASS_ID: class_id, L.CLASS_CONFIDENCE: class_conf,
             L.T_APPEARANCE: t_a, L.T_FUSED: t_f}
+
+
+class Evidence:
+    """Per-cell class evidence that follows the map as it moves and fades with a half-life."""
+
+    def __init__(self) -> None:
+        self.grid: GridGeometry | None = None
+        self.values = evidence.empty((1, 1))
+        self.t_s: float | None = None
+        self.seen_stamps: dict[str, int] = {}
+
+    def align(self, geom: GridGeometry) -> None:
+        """Follow the map: shift by whole cells, or start over on a different grid."""
+        if self.grid is not None and self.grid.shape == geom.shape and self.grid.resolution_m == geom.resolution_m:
+            dx, dy = self.grid.shift_cells(geom)
+            if (dx, dy) != (0, 0):
+                self.values = shifted(self.values, dx, dy, 0.0)
+        else:
+            self.values = evidence.empty(geom.shape)
+        self.grid = geom
+
+    def update(self, elev: GridMap, semantics: list[SemanticImage], a: AppearanceSettings,
+               now_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Decay, add the frames not added before, and return (class_id, class_confidence)."""
+        self.align(geometry_of(elev))
+        factor = 1.0 if self.t_s is None else evidence.decay_factor(now_s - self.t_s, a.half_life_s)
+        self.t_s = now_s
+        new = [s for s in semantics if self.seen_stamps.get(s.camera) != s.stamp_ns]
+        self.values = self.values * np.float32(factor)
+        for (cid, conf), s in zip(label_frames(elev, new), new, strict=True):
+            self.values = evidence.accumulate(self.values, cid, conf, 1.0)
+            self.seen_stamps[s.camera] = s.stamp_ns
+        return evidence.summarize(self.values, a.min_evidence)
 
 
 class Fuser(Service):
@@ -79,6 +121,7 @@ class Fuser(Service):
         self.fused_q = queryable(session, keys.map_key(r, "fused"), self.fused.reply)
         self.config_q = queryable(session, keys.config(r), lambda p: (self.config_payload(), MSGPACK))
         self.seq = 0
+        self.evidence = Evidence()
         self.publish_config()
 
     # --- config ---------------------------------------------------------------------------------
@@ -145,7 +188,9 @@ class Fuser(Service):
         elev = self.elevation.get()
         assert elev is not None
         t, v = self.store.current()
-        layers = {**elev.layers, **fuse_maps(elev, self.fresh_semantics(now), t)}
+        fresh = self.fresh_semantics(now)
+        cid, conf = self.evidence.update(elev, fresh, t.appearance, now)
+        layers = {**elev.layers, **score_layers(elev, cid, conf, t, cameras_fresh=bool(fresh))}
         self.seq += 1
         m = GridMap(stamp_ns=elev.stamp_ns, frame_id=elev.frame_id, resolution=elev.resolution,
                     origin=elev.origin, shape=elev.shape, robot_xy=elev.robot_xy, seq=self.seq, layers=layers)
