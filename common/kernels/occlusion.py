@@ -32,4 +32,5 @@ def visible_from(origin: NDArray[np.floating], points: NDArray[np.floating], bin
     np.maximum.at(table, (j, b), slope)
     horizon = np.maximum.accumulate(table, axis=0)  # steepest slope at distance bins <= j
     before = np.vstack([np.full((1, n_bins), -np.inf, np.float32), horizon[:-1]])  # strictly nearer bins
-    return slope >= before[j, b] - np.float32(tolerance)
+    seen: NDArray[np.bool_] = slope >= before[j, b] - np.float32(tolerance)
+    return seen
