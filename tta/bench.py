@@ -94,10 +94,10 @@ TARGETS = {"scan_integrate_ms": 3.0, "cloud_big_integrate_ms": 40.0, "features_2
            "features_1000x1000_ms": 50.0}
 
 
-def table(fig: dict[str, float]) -> str:
+def table(fig: dict[str, float], targets: dict[str, float]) -> str:
     lines = [f"{'figure':40s} {'value':>12s} {'target':>8s}"]
     for k, v in fig.items():
-        t = TARGETS.get(k)
+        t = targets.get(k)
         lines.append(f"{k:40s} {v:12.3f} {('< ' + format(t, 'g')) if t else '':>8s}")
     return "\n".join(lines)
 
@@ -106,9 +106,14 @@ def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
     quick = "--quick" in args  # a smoke run for tests: few repeats, 100k instead of 1M points
     what = next((a for a in args if not a.startswith("-")), "mapper")
-    if what != "mapper":
-        sys.stderr.write(f"unknown benchmark {what!r}; known: mapper\n")
+    if what == "mapper":
+        fig, targets = (bench_mapper(repeat=3, big_points=100_000) if quick else bench_mapper()), TARGETS
+    elif what == "fuser":
+        from tta import bench_fuser
+
+        fig, targets = bench_fuser.run(quick), bench_fuser.TARGETS
+    else:
+        sys.stderr.write(f"unknown benchmark {what!r}; known: mapper, fuser\n")
         return 2
-    fig = bench_mapper(repeat=3, big_points=100_000) if quick else bench_mapper()
-    sys.stdout.write(table(fig) + "\n" + json.dumps({"bench": "mapper", **fig}) + "\n")
+    sys.stdout.write(table(fig, targets) + "\n" + json.dumps({"bench": what, **fig}) + "\n")
     return 0

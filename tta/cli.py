@@ -131,7 +131,7 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("rest", nargs=argparse.REMAINDER)
     s.set_defaults(fn=cmd_sim)
     b = sub.add_parser("bench", help="speed benchmarks on this machine (JSON + table)")
-    b.add_argument("what", choices=["mapper"])
+    b.add_argument("what", choices=["mapper", "fuser"])
     b.add_argument("--quick", action="store_true", help="smoke run: few repeats, 100k-point cloud")
     b.set_defaults(fn=cmd_bench)
     mp = sub.add_parser("map", help="offline: map recorded point clouds (tta map FILE... -o OUT)",
@@ -143,6 +143,7 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    logging.getLogger("httpx").setLevel(logging.WARNING)
     a = parser().parse_args(argv)
     return int(a.fn(a))
 

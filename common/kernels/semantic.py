@@ -1,4 +1,4 @@
-"""Labelling map cells from a semantic image (pinhole projection of each cell's surface point)."""
+"""Labelling map cells from semantic images (pinhole projection of each cell's surface point)."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from common.classes import UNKNOWN
-from common.geometry import GridGeometry
+from common.geometry import GridGeometry, check_rigid
 from common.kernels.occlusion import visible_from
-from common.kernels.projection import project_to_image
+from common.kernels.projection import MIN_DEPTH_M, project
 
 
 class CellLabels(NamedTuple):
@@ -20,34 +20,63 @@ class CellLabels(NamedTuple):
     confidence: NDArray[np.float32]
 
 
+class Surface(NamedTuple):
+    """The known cells of an elevation layer as 3-D points, computed once for every camera."""
+
+    flat: NDArray[np.int64]
+    points: NDArray[np.float32]
+    geom: GridGeometry
+
+
+def surface(elevation: NDArray[np.float32], geom: GridGeometry) -> Surface:
+    """Cell centres with their elevation, for the cells whose elevation is known."""
+    flat = np.flatnonzero(np.isfinite(elevation).ravel())
+    x, y = geom.cell_centers()
+    pts = np.stack([x.ravel()[flat], y.ravel()[flat], elevation.ravel()[flat]], axis=1).astype(np.float32)
+    return Surface(flat, pts, geom)
+
+
 def label_cells(elevation: NDArray[np.float32], geom: GridGeometry, classes: NDArray[np.uint8],
                 confidence: NDArray[np.float32] | None, K: NDArray[np.float64], dist: NDArray[np.float64],
                 T_odom_camera: NDArray[np.float64]) -> CellLabels:
-    """Project every known cell (x, y, elevation) into the image and read its class.
+    """Project every known cell (x, y, elevation) into the image and read its class (see :func:`label`)."""
+    return label(surface(elevation, geom), classes, confidence, K, dist, T_odom_camera)
+
+
+def label(s: Surface, classes: NDArray[np.uint8], confidence: NDArray[np.float32] | None,
+          K: NDArray[np.float64], dist: NDArray[np.float64], T_odom_camera: NDArray[np.float64]) -> CellLabels:
+    """Class and confidence per cell from one image.
 
     Cells behind the camera, outside the image, hidden from the camera behind nearer terrain or an
     obstacle (:func:`common.kernels.occlusion.visible_from`), of unknown elevation or on an unknown
-    pixel get NaN.
+    pixel get NaN. Any image size: ``K`` belongs to ``classes``' resolution.
     """
-    cid = np.full(geom.shape, np.nan, np.float32)
-    conf = np.full(geom.shape, np.nan, np.float32)
-    known = np.isfinite(elevation)
-    if not known.any():
+    cid = np.full(s.geom.shape, np.nan, np.float32)
+    conf = np.full(s.geom.shape, np.nan, np.float32)
+    T = check_rigid(T_odom_camera, "T_odom_camera")
+    d = s.points - T[:3, 3].astype(np.float32)
+    cam = d @ T[:3, :3].astype(np.float32)  # R^T (p - t) as row vectors
+    front = np.flatnonzero(cam[:, 2] > MIN_DEPTH_M)  # each may hide another cell, in the image or not
+    if len(front) == 0:
         return CellLabels(cid, conf)
-    x, y = geom.cell_centers()
-    pts = np.stack([x[known], y[known], elevation[known].astype(np.float64)], axis=1)
-    proj = project_to_image(pts, K, dist, T_odom_camera, classes.shape[:2])
-    hit = proj.valid
-    if hit.any():  # every cell in front of the camera may hide another, also one outside the image
-        front = proj.depth_m > 0
-        seen = visible_from(np.asarray(T_odom_camera)[:3, 3], pts[front], step_m=geom.resolution_m)
-        visible = np.zeros(len(pts), bool)
-        visible[np.flatnonzero(front)[seen]] = True
-        hit &= visible
-    rows, cols = proj.row[hit], proj.col[hit]
+    uv = _pixels(cam[front], K, dist)
+    h, w = classes.shape[:2]
+    col, row = np.floor(uv[:, 0] + 0.5), np.floor(uv[:, 1] + 0.5)
+    hit = (col >= 0) & (col < w) & (row >= 0) & (row < h)
+    hit &= visible_from(T[:3, 3], s.points[front], step_m=s.geom.resolution_m)
+    rows, cols = row[hit].astype(np.int64), col[hit].astype(np.int64)
     labels = classes[rows, cols]
     good = labels != UNKNOWN
-    flat = np.flatnonzero(known.ravel())[hit][good]
+    flat = s.flat[front[hit][good]]
     cid.ravel()[flat] = labels[good]
     conf.ravel()[flat] = confidence[rows, cols][good] if confidence is not None else 1.0
     return CellLabels(cid, conf)
+
+
+def _pixels(cam: NDArray[np.float32], K: NDArray[np.float64], dist: NDArray[np.float64]) -> NDArray[np.floating]:
+    """(u, v) of points in front of the camera; the general distortion model only where it is non-zero."""
+    if np.any(np.asarray(dist) != 0) or K[0, 1] != 0:
+        return project(cam, K, dist)[0]
+    z = cam[:, 2]
+    return np.stack([np.float32(K[0, 0]) * cam[:, 0] / z + np.float32(K[0, 2]),
+                     np.float32(K[1, 1]) * cam[:, 1] / z + np.float32(K[1, 2])], axis=1)

@@ -17,7 +17,7 @@ from common.errors import TerrainError
 from common.geometry import GridGeometry, shifted
 from common.gridmap import geometry_of
 from common.kernels import evidence
-from common.kernels.semantic import label_cells
+from common.kernels.semantic import label, surface
 from common.kernels.traversability import appearance_score, fuse, geometric_score
 from common.messages import Config, GridMap, Health, SemanticImage, decode, encode
 from common.settings import AppearanceSettings, Tunables
@@ -40,12 +40,10 @@ class Seen:
 
 def label_frames(elev: GridMap, semantics: list[SemanticImage]) -> list[tuple[np.ndarray, np.ndarray]]:
     """(class_id, confidence) per cell for each semantic image (NaN where that camera saw nothing)."""
-    geom = geometry_of(elev)
-    out = []
-    for s in semantics:
-        lab = label_cells(elev.layers[L.ELEVATION], geom, s.classes, s.confidence, s.K, s.dist, s.T_odom_camera)
-        out.append((lab.class_id, lab.confidence))
-    return out
+    if not semantics:
+        return []
+    surf = surface(elev.layers[L.ELEVATION], geometry_of(elev))
+    return [tuple(label(surf, s.classes, s.confidence, s.K, s.dist, s.T_odom_camera)) for s in semantics]
 
 
 def score_layers(elev: GridMap, class_id: np.ndarray, class_conf: np.ndarray, t: Tunables,

@@ -37,6 +37,7 @@ class Mapper(Service):
         self.odom_cov: NDArray[np.float64] | None = None
         self._last_motion: tuple[NDArray[np.float64], float] | None = None
         self.robot_xy = (0.0, 0.0)
+        self.data_stamp_ns = 0  # stamp of the newest measurement in the map
         self.seq = 0
         self.source_bits: dict[str, int] = {}
         self.latest = LatestMap()
@@ -93,21 +94,21 @@ class Mapper(Service):
         if cov is not None and np.all(np.isfinite(cov)):
             self.odom_cov = cov
 
-    def _measure(self, payload: bytes, kind: str) -> tuple[Measurement | None, str]:
+    def _measure(self, payload: bytes, kind: str) -> tuple[Measurement | None, str, int]:
         p, base, cov = self.params, self.base_xyz, self.odom_cov
         if kind == "lidar":
             c = decode(payload, PointCloud)
-            return from_cloud(c, p, base, cov), f"{c.kind}/{c.sensor}"
+            return from_cloud(c, p, base, cov), f"{c.kind}/{c.sensor}", c.stamp_ns
         if kind == "depth":
             i = decode(payload, Image)
-            return from_image(i, p, base, cov), f"depth/{i.camera}"
+            return from_image(i, p, base, cov), f"depth/{i.camera}", i.stamp_ns
         s = decode(payload, StereoPair)
-        return from_stereo(s, p, base, cov), f"stereo/{s.camera}"
+        return from_stereo(s, p, base, cov), f"stereo/{s.camera}", s.stamp_ns
 
     def _on_range(self, key: str, payload: bytes, kind: str) -> int:
         self.counters.inc("received")
         try:
-            m, stream = self._measure(payload, kind)
+            m, stream, stamp_ns = self._measure(payload, kind)
         except TerrainError as e:
             self.reject(key, e)
             return 0
@@ -121,13 +122,14 @@ class Mapper(Service):
         stats = self.map.integrate(m.points, m.variance, time.monotonic(), self._bit(stream), clear_from)
         self.counters.inc("cells_cleared", stats.cleared)
         self.info["integrate_ms"] = round((time.perf_counter() - t0) * 1e3, 2)
+        self.data_stamp_ns = max(self.data_stamp_ns, stamp_ns)
         return stats.cells + stats.cleared
 
     def build_map(self) -> GridMap:
         g = self.map.geom
         base = self.map.layers(time.monotonic())
         self.seq += 1
-        return GridMap(stamp_ns=time.time_ns(), frame_id=g.frame_id, resolution=g.resolution_m,
+        return GridMap(stamp_ns=self.data_stamp_ns, frame_id=g.frame_id, resolution=g.resolution_m,
                        origin=g.origin_xy_m, shape=g.shape, robot_xy=self.robot_xy, seq=self.seq,
                        layers={**base, **features(base["elevation"], g.resolution_m, self.params)})
 

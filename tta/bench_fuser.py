@@ -1,0 +1,159 @@
+"""``tta bench fuser``: fusion kernel time, REST map-serving latency under load, end-to-end latency.
+
+Prints a table and a JSON line of named figures (milliseconds unless the name says otherwise).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+import httpx
+import msgpack
+import numpy as np
+
+from common import keys
+from common import layers as L
+from common.geometry import R_BODY_OPTICAL, GridGeometry, rot_y, rot_z, translation
+from common.kernels.features import compute_features
+from common.messages import GridMap, SemanticImage, decode
+from common.settings import Tunables, ZenohSettings
+from common.transport import open_session
+from services.fuser.service import Evidence, score_layers
+from tta.bench import median, timed
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _elevation(rng: np.random.Generator) -> GridMap:
+    g = GridGeometry.centered((0.0, 0.0), (10.0, 10.0), 0.05)
+    elev = rng.normal(0, 0.02, g.shape).astype(np.float32)
+    return GridMap(stamp_ns=1, frame_id="odom", resolution=0.05, origin=g.origin_xy_m, shape=g.shape,
+                   robot_xy=(0.0, 0.0), seq=1, layers={L.ELEVATION: elev, **compute_features(elev, 0.05)})
+
+
+def _semantic(camera: str, yaw_deg: float, stamp: int, rng: np.random.Generator) -> SemanticImage:
+    K = np.array([[320.0, 0, 320], [0, 320.0, 180], [0, 0, 1]])
+    T = rot_z(np.radians(yaw_deg)) @ translation(0.2, 0.0, 0.6) @ rot_y(np.radians(20)) @ R_BODY_OPTICAL
+    return SemanticImage(stamp_ns=stamp, frame_id=f"camera_{camera}", camera=camera,
+                         classes=rng.integers(0, 13, (360, 640), dtype=np.uint8), K=K, dist=np.zeros(5),
+                         T_odom_camera=T, model="bench", tier="sparse", density=0.0, latency_ms=0.0,
+                         confidence=np.ones((360, 640), np.float32))
+
+
+def bench_kernel(repeat: int) -> dict[str, float]:
+    """Fusing a 200 x 200 map with three new 640 x 360 semantic images, as the fuser does per update."""
+    rng = np.random.default_rng(0)
+    elev, t = _elevation(rng), Tunables()
+    ev = Evidence()
+    frames = iter([[_semantic(c, y, k, rng) for c, y in (("front", 0), ("right", -90), ("rear", 180))]
+                   for k in range(repeat + 2)])
+
+    def once() -> None:
+        cid, conf = ev.update(elev, next(frames), t.appearance, time.monotonic())
+        score_layers(elev, cid, conf, t, cameras_fresh=True)
+
+    return {"fuse_200x200_3cams_640x360_ms": median(timed(once, repeat))}
+
+
+def _start_system(no_sim: bool) -> tuple[subprocess.Popen[bytes], str, str]:
+    api, router = _free_port(), f"tcp/127.0.0.1:{_free_port()}"
+    argv = [sys.executable, "-m", "tta.cli", "up", "--api", f"127.0.0.1:{api}", "--router", router,
+            "--state-dir", f"/tmp/tta-bench-{os.getpid()}"]
+    proc = subprocess.Popen(argv + (["--no-sim"] if no_sim else []), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, env={**os.environ, "TTA_API_TOKEN": "bench"})
+    return proc, f"http://127.0.0.1:{api}", router
+
+
+def _wait_map(api: str, timeout_s: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            if httpx.get(api + "/maps/fused", timeout=2.0).status_code == 200:
+                return
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.5)
+    raise RuntimeError("no fused map within the timeout")
+
+
+def bench_system(requests: int, concurrency: int, e2e_s: float) -> dict[str, float]:
+    """REST latency under a bounded load, and cloud-to-fused-map latency with the simulator running."""
+    proc, api, router = _start_system(no_sim=False)
+    fig: dict[str, float] = {}
+    try:
+        _wait_map(api)
+        fig.update(_e2e(router, e2e_s))
+        fig.update(_rest_load(api, requests, concurrency))
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=20)
+    return fig
+
+
+def _rest_load(api: str, requests: int, concurrency: int) -> dict[str, float]:
+    lat: list[float] = []
+    lock = threading.Lock()
+
+    def worker(n: int) -> None:
+        with httpx.Client(timeout=5.0) as c:
+            for _ in range(n):
+                t0 = time.perf_counter()
+                r = c.get(api + "/maps/fused")
+                dt = (time.perf_counter() - t0) * 1e3
+                if r.status_code == 200:
+                    with lock:
+                        lat.append(dt)
+
+    t0 = time.perf_counter()
+    with ThreadPoolExecutor(concurrency) as pool:
+        list(pool.map(worker, [requests // concurrency] * concurrency))
+    wall = time.perf_counter() - t0
+    return {"rest_maps_fused_p50_ms": float(np.percentile(lat, 50)), "rest_maps_fused_p99_ms": float(
+        np.percentile(lat, 99)), "rest_requests_per_s": len(lat) / wall, "rest_concurrency": float(concurrency)}
+
+
+def _e2e(router: str, duration_s: float) -> dict[str, float]:
+    """Arrival of each LiDAR cloud vs. arrival of the first fused map stamped with it."""
+    clouds: dict[int, float] = {}
+    lat: list[float] = []
+    with open_session(ZenohSettings(mode="client", connect=[router])) as s:
+        def on_cloud(sample: object) -> None:
+            t = time.perf_counter()
+            clouds[int(msgpack.unpackb(sample.payload.to_bytes(), raw=False)["stamp_ns"])] = t  # type: ignore
+
+        def on_fused(sample: object) -> None:
+            t = time.perf_counter()
+            m = decode(sample.payload.to_bytes(), GridMap)  # type: ignore[attr-defined]
+            t_cloud = clouds.pop(m.stamp_ns, None)
+            if t_cloud is not None:
+                lat.append((t - t_cloud) * 1e3)
+
+        subs = [s.declare_subscriber(keys.lidar("robot", "front"), on_cloud),
+                s.declare_subscriber(keys.map_key("robot", "fused"), on_fused)]
+        time.sleep(duration_s)
+        for sub in subs:
+            sub.undeclare()
+    if not lat:
+        raise RuntimeError("no fused map could be matched to a cloud")
+    return {"e2e_cloud_to_fused_p50_ms": float(np.percentile(lat, 50)),
+            "e2e_cloud_to_fused_p99_ms": float(np.percentile(lat, 99)), "e2e_samples": float(len(lat))}
+
+
+TARGETS = {"fuse_200x200_3cams_640x360_ms": 5.0, "e2e_cloud_to_fused_p50_ms": 30.0, "e2e_cloud_to_fused_p99_ms": 60.0}
+
+
+def run(quick: bool = False) -> dict[str, float]:
+    fig = bench_kernel(3 if quick else 30)
+    fig.update(bench_system(200 if quick else 2000, 4, 3.0 if quick else 20.0))
+    return fig
