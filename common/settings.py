@@ -114,7 +114,7 @@ class AppearanceSettings(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    half_life_s: float = Field(2.0, gt=0.0, description="class evidence halves every this many seconds [s]")
+    half_life_s: float = Field(2.0, gt=0.0, le=3600.0, description="class evidence halves every this long [s]")
     min_evidence: float = Field(0.05, ge=0.0, description="cells with less total evidence have no class")
 
 

@@ -10,13 +10,15 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator, Awaitable, Callable
 from contextlib import asynccontextmanager
 from typing import Any, Literal
 
 import uvicorn
 import zenoh
 from fastapi import APIRouter, FastAPI, Request, Response
+from fastapi.routing import APIRoute
+from starlette.routing import Match
 from pydantic import BaseModel
 
 from common import keys
@@ -254,11 +256,25 @@ def create_app(factory: ServiceFactory, settings: ServiceSettings, title: str,
             session.close()
 
     app = FastAPI(title=title, version="0.1.0", lifespan=lifespan)
+    app.middleware("http")(_allow_header)
     if own_health:
         app.include_router(health_router())
     for r in routers:
         app.include_router(r)
     return app
+
+
+async def _allow_header(request: Request, call_next: Callable[[Request], Awaitable[Response]]) -> Response:
+    """A 405 lists every method of the path in ``Allow`` (Starlette lists only the first route's)."""
+    response = await call_next(request)
+    if response.status_code == 405:
+        methods: set[str] = set()
+        for route in request.app.router.routes:
+            match, _ = route.matches({**request.scope, "method": "GET"})
+            if match != Match.NONE and isinstance(route, APIRoute):
+                methods |= route.methods
+        response.headers["allow"] = ", ".join(sorted(methods))
+    return response
 
 
 def serve(app: FastAPI, http: HttpSettings, log_level: str = "info") -> None:

@@ -9,14 +9,19 @@ from typing import Annotated, Any, Literal
 from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response
 from fastapi.responses import FileResponse
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
-from pydantic import BaseModel, ConfigDict, ValidationError, create_model
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model
 
+from common import layers as L
 from common.gridmap import MapQuery, parse_query
 from common.keys import MAPS
 from common.settings import Tunables
 from services.fuser.service import Fuser
 
 STATIC = Path(__file__).parent / "static"
+_NAME = "(" + "|".join(L.ALL) + ")"
+LAYERS_PATTERN = f"^{_NAME}(,{_NAME})*$"
+_NUM = r"-?[0-9]+(\.[0-9]+)?"
+BBOX_PATTERN = f"^{_NUM},{_NUM},{_NUM},{_NUM}$"
 bearer = HTTPBearer(auto_error=False)
 
 
@@ -43,13 +48,16 @@ def require_token(request: Request,
 
 
 def partial_model(model: type[BaseModel], name: str) -> type[BaseModel]:
-    """All-optional twin of a settings model (types and known keys only; values are checked on merge)."""
+    """All-optional twin of a settings model: any field may be left out, none may be null (types and
+    known keys are checked here; values are checked on the merged tree)."""
     fields: dict[str, Any] = {}
     for field_name, f in model.model_fields.items():
         ann = f.annotation
         if isinstance(ann, type) and issubclass(ann, BaseModel):
             ann = partial_model(ann, name + field_name.title().replace("_", ""))
-        fields[field_name] = (ann | None, None)
+        typed = Annotated[ann, *f.metadata] if f.metadata else ann  # keep ge/le/gt bounds in the schema
+        fields[field_name] = (typed, Field(default=None, description=f.description,
+                                           json_schema_extra=lambda s: s.pop("default", None)))
     return create_model(name, __config__=ConfigDict(extra="forbid"), **fields)
 
 
@@ -88,7 +96,8 @@ def build_router() -> APIRouter:
 
     @router.patch("/config", response_model=ConfigResponse, tags=["config"],
                   dependencies=[Depends(require_token)],
-                  responses={401: {"description": "no token"}, 403: {"description": "wrong token"}})
+                  responses={400: {"description": "body is not JSON"}, 401: {"description": "no token"},
+                             403: {"description": "wrong token, or writes disabled"}})
     def patch_config(update: TunablesPatch, fuser: FuserDep) -> ConfigResponse:  # type: ignore[valid-type]
         try:
             t, v = fuser.patch_config(update.model_dump(exclude_unset=True))  # type: ignore[attr-defined]
@@ -101,8 +110,10 @@ def build_router() -> APIRouter:
                 responses={200: {"content": {"application/msgpack": {}, "image/png": {}}},
                            404: {"description": "no map yet"}, 422: {"description": "bad selector"}})
     def get_map(name: Literal["elevation", "fused"], fuser: FuserDep,
-                layers: Annotated[str | None, Query(description="comma-separated layer names")] = None,
-                bbox: Annotated[str | None, Query(description="xmin,ymin,xmax,ymax in odom metres")] = None,
+                layers: Annotated[str | None, Query(description="comma-separated layer names",
+                                                    pattern=LAYERS_PATTERN)] = None,
+                bbox: Annotated[str | None, Query(description="xmin,ymin,xmax,ymax in odom metres",
+                                                  pattern=BBOX_PATTERN)] = None,
                 format: Literal["msgpack", "png"] = "msgpack") -> Response:
         assert name in MAPS
         params = {k: v for k, v in (("layers", layers), ("bbox", bbox), ("format", format)) if v}
