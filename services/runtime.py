@@ -18,8 +18,8 @@ import uvicorn
 import zenoh
 from fastapi import APIRouter, FastAPI, Request, Response
 from fastapi.routing import APIRoute
-from starlette.routing import Match
 from pydantic import BaseModel
+from starlette.routing import Match
 
 from common import keys
 from common.errors import TerrainError
