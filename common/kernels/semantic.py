@@ -56,11 +56,15 @@ def label(s: Surface, classes: NDArray[np.uint8], confidence: NDArray[np.float32
     T = check_rigid(T_odom_camera, "T_odom_camera")
     d = s.points - T[:3, 3].astype(np.float32)
     cam = d @ T[:3, :3].astype(np.float32)  # R^T (p - t) as row vectors
-    front = np.flatnonzero(cam[:, 2] > MIN_DEPTH_M)  # each may hide another cell, in the image or not
+    h, w = classes.shape[:2]
+    # Cells in front and within the image's column range (with a margin for distortion): any of them
+    # may hide another from the camera, even one above or below the image; the others cannot.
+    half = np.float32(1.5 * max(K[0, 2] + 0.5, w - K[0, 2] - 0.5) / K[0, 0])
+    z = cam[:, 2]
+    front = np.flatnonzero((z > MIN_DEPTH_M) & (np.abs(cam[:, 0]) <= half * z))
     if len(front) == 0:
         return CellLabels(cid, conf)
     uv = _pixels(cam[front], K, dist)
-    h, w = classes.shape[:2]
     col, row = np.floor(uv[:, 0] + 0.5), np.floor(uv[:, 1] + 0.5)
     hit = (col >= 0) & (col < w) & (row >= 0) & (row < h)
     hit &= visible_from(T[:3, 3], s.points[front], step_m=s.geom.resolution_m)
