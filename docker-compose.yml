@@ -45,6 +45,8 @@ services:
       TTA_HTTP__PORT: "8080"
       TTA_API_TOKEN: ${TTA_API_TOKEN:?set TTA_API_TOKEN to the REST write token}
       TTA_FUSER__STATE_PATH: /var/lib/tta/tunables.json
+      # remote dashboards read maps without a token on the vehicle; set token to require it for reads too
+      TTA_FUSER__READ_ACCESS: ${TTA_READ_ACCESS:-open}
     volumes:
       - ./config:/etc/tta:ro
       - tta-state:/var/lib/tta

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ipaddress
 import secrets
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -47,6 +48,22 @@ def require_token(request: Request,
         raise HTTPException(403, "invalid token")
 
 
+def require_read(request: Request,
+                 cred: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]) -> None:
+    """Reads follow ``read_access``: open, open on loopback (others need the token), or token only."""
+    mode = request.app.state.read_access
+    if mode == "open" or (mode == "loopback" and _is_loopback(request.client.host if request.client else "")):
+        return
+    require_token(request, cred)
+
+
+def _is_loopback(host: str) -> bool:
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return host in ("localhost", "testclient")  # starlette's TestClient calls itself "testclient"
+
+
 def partial_model(model: type[BaseModel], name: str) -> type[BaseModel]:
     """All-optional twin of a settings model: any field may be left out, none may be null (types and
     known keys are checked here; values are checked on the merged tree)."""
@@ -81,7 +98,7 @@ def worst(statuses: list[str]) -> Literal["ok", "degraded", "down"]:
 
 
 def build_router() -> APIRouter:
-    router = APIRouter()
+    router = APIRouter(dependencies=[Depends(require_read)])
 
     @router.get("/health", response_model=FleetHealth, tags=["health"],
                 summary="Health of segmenter, mapper and fuser, from their Zenoh health")

@@ -18,6 +18,7 @@ def build_app(settings: FuserSettings) -> FastAPI:
     app = create_app(lambda session: Fuser(session, settings), settings, "tta fuser",
                      routers=(build_router(),), own_health=False)
     app.state.write_token = settings.write_token()
+    app.state.read_access = settings.fuser.read_access
     if app.state.write_token is None:
         log.warning("no API token configured (TTA_API_TOKEN): REST writes are refused")
     return app

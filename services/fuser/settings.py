@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, SecretStr
 
@@ -19,6 +20,9 @@ class FuserParams(BaseModel):
     initial_config: Path | None = Field(None, description="JSON or TOML tunables applied at start (partial)")
     token_file: Path | None = Field(None, description="file holding the REST write token")
     service_timeout_s: float = Field(3.0, gt=0.0, description="a service is down after this long silent")
+    read_access: Literal["open", "loopback", "token"] = Field(
+        "loopback", description="reads (maps, health, config, dashboard): open to all, open to loopback "
+                                "clients only (others need the token), or token only")
 
 
 class FuserSettings(ServiceSettings):

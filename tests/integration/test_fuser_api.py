@@ -241,3 +241,13 @@ def test_bad_messages_are_counted_and_change_nothing(api: TestClient, pub: Calla
     wait_for(lambda: api.get("/health").json()["services"]["fuser"]["counters"].get("rejected", 0) >= 2, 5.0)
     m1 = fused(api)
     assert m1 is not None and m1.seq == m0.seq
+
+
+@pytest.mark.parametrize(("mode", "status"), [("open", 200), ("loopback", 200), ("token", 401)])
+def test_read_access_is_configurable(settings: FuserSettings, mode: str, status: int) -> None:
+    s = settings.model_copy(update={"fuser": settings.fuser.model_copy(update={"read_access": mode})})
+    with TestClient(build_app(s)) as c:  # TestClient counts as a loopback client
+        assert c.get("/config").status_code == status
+        assert c.get("/config", headers=AUTH).status_code == 200
+        wrong = c.get("/health", headers={"Authorization": "Bearer wrong"}).status_code
+        assert wrong == (403 if mode == "token" else 200)
