@@ -94,22 +94,10 @@ def cmd_router(a: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_sim(a: argparse.Namespace) -> int:
-    from services.sim.__main__ import main as sim_main
-
-    return int(sim_main(a.rest))
-
-
 def cmd_bench(a: argparse.Namespace) -> int:
     from tta.bench import main as bench_main
 
     return bench_main([a.what] + (["--quick"] if a.quick else []))
-
-
-def cmd_map(a: argparse.Namespace) -> int:
-    from services.mapper.offline import main as map_main
-
-    return int(map_main(a.rest))
 
 
 def parser() -> argparse.ArgumentParser:
@@ -127,24 +115,28 @@ def parser() -> argparse.ArgumentParser:
     r = sub.add_parser("router", help="run only a Zenoh router")
     r.add_argument("--listen", default="tcp/127.0.0.1:7447")
     r.set_defaults(fn=cmd_router)
-    s = sub.add_parser("sim", help="run only the synthetic sensor source (options: see tta sim -- --help)")
-    s.add_argument("rest", nargs=argparse.REMAINDER)
-    s.set_defaults(fn=cmd_sim)
+    sub.add_parser("sim", help="run only the simulated vehicle (see tta sim --help)")
     b = sub.add_parser("bench", help="speed benchmarks on this machine (JSON + table)")
     b.add_argument("what", choices=["mapper", "fuser"])
     b.add_argument("--quick", action="store_true", help="smoke run: few repeats, 100k-point cloud")
     b.set_defaults(fn=cmd_bench)
-    mp = sub.add_parser("map", help="offline: map recorded point clouds (tta map FILE... -o OUT)",
-                        add_help=False)
-    mp.add_argument("rest", nargs=argparse.REMAINDER)
-    mp.set_defaults(fn=cmd_map)
+    sub.add_parser("map", help="offline: map recorded point clouds (tta map FILE... -o OUT; see tta map --help)")
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     logging.getLogger("httpx").setLevel(logging.WARNING)
-    a = parser().parse_args(argv)
+    args = sys.argv[1:] if argv is None else list(argv)
+    if args[:1] == ["map"]:  # its own parser, so that `tta map --help` and its options pass through
+        from services.mapper.offline import main as map_main
+
+        return int(map_main(args[1:]))
+    if args[:1] == ["sim"]:
+        from services.sim.__main__ import main as sim_main
+
+        return int(sim_main(args[1:]))
+    a = parser().parse_args(args)
     return int(a.fn(a))
 
 

@@ -4,11 +4,12 @@ A data packet is the 1206-byte UDP payload the sensor sends to port 2368: 12 blo
 (flag ``FF EE``, azimuth uint16 [0.01 deg], then 32 returns of (distance uint16 [2 mm], reflectivity
 uint8) = two firings of the 16 lasers), a uint32 timestamp [us past the top of the hour] of the first
 firing of the first block, and two factory bytes (return mode 0x37 strongest / 0x38 last / 0x39 dual,
-product id 0x22 = VLP-16). Layout and timing follow the VLP-16 user manual (63-9243 rev. E, section 9).
+product id 0x22 = VLP-16). Layout, timing and the laser table follow the VLP-16 user manual.
 
 Output frame: REP-103 sensor frame, x forward (azimuth 0), y left, z up [m]. The sensor measures
 azimuth clockwise seen from above, so ``x = r cos(w) cos(a)``, ``y = -r cos(w) sin(a)``,
-``z = r sin(w)`` with elevation ``w`` from the standard table and azimuth ``a``; as in the ROS
+``z = r sin(w) + c`` with elevation ``w`` and vertical correction ``c`` of each laser from the manual's
+table (``c``: the beams leave the optics at slightly different heights) and azimuth ``a``; as in the ROS
 ``velodyne_pointcloud`` driver the azimuth of every laser is interpolated along the block from the
 firing time (``a = a_block + gap * (firing * 55.296 + laser * 2.304) / 110.592`` [us]).
 """
@@ -31,6 +32,9 @@ PRODUCT_VLP16: Final = 0x22
 MODE_STRONGEST, MODE_LAST, MODE_DUAL = 0x37, 0x38, 0x39
 #: Elevation of laser id 0..15 [deg] (interleaved: -15, 1, -13, 3, ...).
 ELEVATION_DEG: Final = (-15, 1, -13, 3, -11, 5, -9, 7, -7, 9, -5, 11, -3, 13, -1, 15)
+#: Vertical correction of laser id 0..15 [mm], added to z (the VLP-16 manual's laser table).
+VERTICAL_CORRECTION_MM: Final = (11.2, -0.7, 9.7, -2.2, 8.1, -3.7, 6.6, -5.1, 5.1, -6.6, 3.7, -8.1, 2.2, -9.7, 0.7,
+                                 -11.2)
 #: Ring number (0 = lowest beam) of laser id 0..15.
 RING: Final = tuple(int(r) for r in np.argsort(np.argsort(ELEVATION_DEG)))
 LASER_US: Final = 2.304
@@ -144,7 +148,8 @@ def decode_packets(data: bytes | NDArray[np.uint8]) -> VelodyneReturns:
     elev_b = np.broadcast_to(elev, dist.shape)[keep]
     r, a = dist[keep], np.deg2rad(azimuth[keep])
     xy = r * np.cos(elev_b)
-    pts = np.stack((xy * np.cos(a), -xy * np.sin(a), r * np.sin(elev_b)), axis=1)
+    dz = np.broadcast_to(np.asarray(VERTICAL_CORRECTION_MM, np.float64) * 1e-3, dist.shape)[keep]
+    pts = np.stack((xy * np.cos(a), -xy * np.sin(a), r * np.sin(elev_b) + dz), axis=1)
     ring = np.broadcast_to(np.asarray(RING, np.uint8), dist.shape)[keep]
     pidx = np.broadcast_to(np.arange(p.shape[0])[:, None, None, None], dist.shape)[keep]
     return VelodyneReturns(pts.astype(np.float32), refl[keep], ring.copy(), azimuth[keep].astype(np.float32),

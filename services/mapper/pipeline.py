@@ -18,7 +18,8 @@ from common.errors import InvalidInput
 from common.geometry import GridGeometry, check_rigid, transform_points
 from common.kernels.features import compute_features
 from common.kernels.noise import lidar_variance, pose_variance, stereo_variance
-from common.kernels.projection import depth_to_points
+from common.kernels.projection import depth_to_points, disparity_to_depth
+from common.kernels.stereo import sgbm_disparity
 from common.messages import Image, PointCloud, StereoPair
 from services.mapper.settings import MapperParams
 
@@ -101,10 +102,6 @@ def from_image(msg: Image, p: MapperParams, base_xyz: NDArray[np.float64] | None
 def from_stereo(msg: StereoPair, p: MapperParams, base_xyz: NDArray[np.float64] | None = None,
                 odom_cov: NDArray[np.float64] | None = None) -> Measurement:
     """A rectified pair: semi-global matching -> disparity -> depth -> measurement."""
-    from common.kernels.stereo import sgbm_disparity
-
-    from common.kernels.projection import disparity_to_depth
-
     disp = sgbm_disparity(msg.left, msg.right, num_disparities=p.sgbm_num_disparities,
                           block_size=p.sgbm_block_size)
     depth = disparity_to_depth(disp, float(msg.K[0, 0]), msg.baseline_m)
@@ -130,28 +127,47 @@ def map_scans(scans: Iterable[Scan], resolution_m: float = 0.05, length_m: tuple
     """Integrate recorded scans into one map (offline). Without ``length_m``/``center_xy_m`` the map
     is fitted to the data's xy extent. Non-finite points are dropped. Returns the grid and all layers
     (base layers and features).
+
+    The work happens in a local frame whose origin is the first scan's position (on the cell lattice),
+    so georeferenced data (coordinates near 1e6 m) keeps millimetre precision in float32. A scan whose
+    sensor position is unknown (``sensor_origin_known`` False: airborne tiles) gets the vertical range
+    noise for every point and no ray clearing.
     """
+    scans = list(scans)
+    if not scans:
+        raise InvalidInput("scans", "no points to map", "empty")
     base = params or MapperParams(resolution_m=resolution_m, nonfinite_points="drop", max_points=2**62)
-    measurements = [from_cloud(_as_cloud(s), base) for s in scans]
-    measurements = [m for m in measurements if len(m.points)]
+    offset = np.round(np.asarray(scans[0].T_odom_sensor, np.float64)[:2, 3] / resolution_m) * resolution_m
+    measurements = [m for m in (_local_measurement(s, offset, base) for s in scans) if len(m[0].points)]
     if not measurements:
         raise InvalidInput("scans", "no points to map", "empty")
-    if length_m is None or center_xy_m is None:
-        allp = np.concatenate([m.points[:, :2] for m in measurements])
+    local_center = None if center_xy_m is None else (center_xy_m[0] - offset[0], center_xy_m[1] - offset[1])
+    if length_m is None or local_center is None:
+        allp = np.concatenate([m.points[:, :2] for m, _ in measurements])
         lo, hi = allp.min(axis=0), allp.max(axis=0)
         fit = fit_geometry((float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])), resolution_m)
         length_m = length_m or fit.length_m
-        center_xy_m = center_xy_m or fit.center_xy_m
+        local_center = local_center or fit.center_xy_m
     length_m = (round(length_m[0] / resolution_m) * resolution_m, round(length_m[1] / resolution_m) * resolution_m)
     p = base.model_copy(update={"resolution_m": resolution_m, "length_m": length_m})
-    emap = ElevationMap(p.elevation(), center_xy_m)
+    emap = ElevationMap(p.elevation(), local_center)
     now = time.monotonic()
-    for m in measurements:
-        emap.integrate(m.points, m.variance, now, 0, m.origin if m.kind == "lidar" and p.visibility else None)
+    for m, origin_known in measurements:
+        clear = m.kind == "lidar" and p.visibility and origin_known
+        emap.integrate(m.points, m.variance, now, 0, m.origin if clear else None)
     layers = emap.layers(now)
-    return emap.geom, {**layers, **features(layers["elevation"], resolution_m, p)}
+    g = emap.geom
+    geom = GridGeometry(g.resolution_m, g.shape, (g.origin_xy_m[0] + offset[0], g.origin_xy_m[1] + offset[1]),
+                        g.frame_id)
+    return geom, {**layers, **features(layers["elevation"], resolution_m, p)}
 
 
-def _as_cloud(s: Scan) -> PointCloud:
-    return PointCloud(stamp_ns=s.stamp_ns, frame_id=s.sensor, sensor=s.sensor, kind=s.kind,
-                      points=np.asarray(s.points, np.float32), T_odom_sensor=np.asarray(s.T_odom_sensor, np.float64))
+def _local_measurement(s: Scan, offset: NDArray[np.float64], p: MapperParams) -> tuple[Measurement, bool]:
+    T = np.array(s.T_odom_sensor, np.float64)
+    T[:2, 3] -= offset
+    cloud = PointCloud(stamp_ns=s.stamp_ns, frame_id=s.sensor, sensor=s.sensor, kind=s.kind,
+                       points=np.asarray(s.points, np.float32), T_odom_sensor=T)
+    m = from_cloud(cloud, p)
+    if not s.sensor_origin_known:
+        m = Measurement(m.points, np.full(len(m.points), p.lidar_range_sigma_m**2, np.float32), m.origin, m.kind)
+    return m, s.sensor_origin_known

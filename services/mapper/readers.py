@@ -55,6 +55,9 @@ class Scan:
     """(N,) per-point time relative to ``stamp_ns`` [s]."""
     classification: NDArray[np.uint8] | None = None
     """(N,) ASPRS class (2 = ground) for LAS/LAZ."""
+    sensor_origin_known: bool = True
+    """False when ``T_odom_sensor`` only places the data (LAS/LAZ tiles): its translation is then no
+    sensor position, so it must not serve as a ray origin (visibility clearing) or a range origin."""
 
     def __post_init__(self) -> None:
         pts = np.ascontiguousarray(self.points, np.float32)
@@ -78,7 +81,8 @@ class Scan:
 
 def finite_rows(points: NDArray[np.floating]) -> NDArray[np.bool_]:
     """(N,) mask of the rows of (N, 3) ``points`` that are finite."""
-    return np.isfinite(points).all(axis=1)
+    mask: NDArray[np.bool_] = np.isfinite(points).all(axis=1)
+    return mask
 
 
 def pose_from(translation: tuple[float, float, float] | NDArray[np.floating],

@@ -142,3 +142,25 @@ def test_bad_clouds_are_rejected_counted_and_change_nothing(mapper: Mapper, put:
     kinds = {k for k in mapper.counters.snapshot() if k.startswith("rejected.")}
     assert {"rejected.nonfinite", "rejected.empty", "rejected.pose", "rejected.dtype", "rejected.shape",
             "rejected.too_large", "rejected.msgpack"} <= kinds
+
+
+def test_stereo_pair_is_matched_into_the_map(mapper: Mapper, put: Callable[[str, bytes], None],
+                                             client: Callable[[], zenoh.Session]) -> None:
+    import cv2
+
+    from common.messages import StereoPair
+
+    s = client()
+    rng = np.random.default_rng(5)
+    left = cv2.GaussianBlur(rng.integers(0, 256, (120, 160), dtype=np.uint8), (3, 3), 0)
+    d = 24  # px: f B / Z = 200 * 0.12 / 1.0
+    right = np.roll(left, -d, axis=1)
+    K = np.array([[200.0, 0, 80], [0, 200.0, 60], [0, 0, 1]])
+    T = translation(0.5, 0.0, 1.0) @ rot_y(np.pi / 2) @ R_BODY_OPTICAL  # 1 m over (0.5, 0), looking down
+    pair = StereoPair(stamp_ns=time.time_ns(), frame_id="camera_front", camera="front", left=left, right=right,
+                      K=K, baseline_m=0.12, T_odom_camera=T)
+    put(keys.camera_stereo("robot", "front"), encode(pair))
+    m = wait_for(lambda: latest(s), 10.0, what="an elevation map from a stereo pair")
+    assert cell(m, 0.5, 0.0) == pytest.approx(0.0, abs=0.02)
+    h = decode(get_bytes(s, keys.health("robot", "mapper"), 2.0)[0][1], Health)
+    assert "stereo/front" in h.sensors

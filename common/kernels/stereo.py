@@ -1,0 +1,108 @@
+"""Rectified stereo pair -> disparity (OpenCV semi-global matching) -> optical-frame points.
+
+Images are rectified (epipolar lines are rows); the left image is the reference. Disparity
+``d = u_left - u_right`` [px]; depth ``Z = f B / (d + doffs)`` with ``doffs`` the difference of the
+two principal points' x (0 for a rig rectified to a common principal point; Middlebury's ``doffs``).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from common.errors import InvalidInput
+from common.kernels.projection import depth_to_points, disparity_to_depth
+
+#: OpenCV's fixed-point disparity scale (StereoSGBM returns 16 * d as int16).
+DISP_SCALE = 16.0
+MODES = {"sgbm": cv2.STEREO_SGBM_MODE_SGBM, "3way": cv2.STEREO_SGBM_MODE_SGBM_3WAY,
+         "hh": cv2.STEREO_SGBM_MODE_HH, "hh4": cv2.STEREO_SGBM_MODE_HH4}
+
+
+def to_gray(image: NDArray[Any], what: str) -> NDArray[np.uint8]:
+    """(H, W) uint8 from (H, W), (H, W, 1) or RGB (H, W, 3) uint8.
+
+    :raises InvalidInput: on another shape or dtype.
+    """
+    a = np.asarray(image)
+    if a.dtype != np.uint8:
+        raise InvalidInput(what, f"dtype {a.dtype}, expected uint8", "dtype")
+    if a.ndim == 3 and a.shape[2] == 1:
+        a = a[..., 0]
+    if a.ndim == 3 and a.shape[2] == 3:
+        return np.asarray(cv2.cvtColor(np.ascontiguousarray(a), cv2.COLOR_RGB2GRAY), np.uint8)
+    if a.ndim != 2:
+        raise InvalidInput(what, f"shape {a.shape}, expected (H, W) or (H, W, 3)", "shape")
+    return np.ascontiguousarray(a)
+
+
+def sgbm_disparity(left: NDArray[Any], right: NDArray[Any], num_disparities: int = 128, block_size: int = 5,
+                   min_disparity: int = 0, mode: str = "3way", uniqueness_ratio: int = 10,
+                   speckle_window_size: int = 100, speckle_range: int = 2,
+                   disp12_max_diff: int = 1) -> NDArray[np.float32]:
+    """Left-image disparity by OpenCV StereoSGBM, NaN where no reliable match was found.
+
+    Smoothness penalties follow OpenCV's recommendation for grey images: ``P1 = 8 bs^2``,
+    ``P2 = 32 bs^2`` (``bs = block_size``). Invalid pixels (no unique match, failed left-right check,
+    removed speckles, and the left border where the search range leaves the image) are NaN.
+
+    :param left: (H, W) grey or (H, W, 3) RGB uint8, rectified; :param right: the same shape.
+    :param num_disparities: search range [px], a positive multiple of 16 (disparities
+        ``min_disparity .. min_disparity + num_disparities - 1``).
+    :param block_size: odd matching window side [px], 1..11 in practice.
+    :param mode: ``sgbm`` (5 directions), ``3way`` (fast), ``hh`` (8 directions, full) or ``hh4``.
+    :param uniqueness_ratio: margin [%] by which the best cost must beat the second best.
+    :param speckle_window_size: largest region [px] of consistent disparity treated as a speckle
+        (0 disables the filter); :param speckle_range: allowed disparity variation inside one [px].
+    :param disp12_max_diff: left-right consistency tolerance [px] (negative disables the check).
+    :returns: float32 (H, W) disparity [px].
+    :raises InvalidInput: on mismatched or unusable images or parameters.
+    """
+    gl, gr = to_gray(left, "left"), to_gray(right, "right")
+    if gl.shape != gr.shape:
+        raise InvalidInput("right", f"shape {gr.shape} differs from left {gl.shape}", "shape")
+    if num_disparities < 16 or num_disparities % 16:
+        raise InvalidInput("num_disparities", f"expected a positive multiple of 16, got {num_disparities}")
+    if block_size < 1 or block_size % 2 == 0:
+        raise InvalidInput("block_size", f"expected an odd value >= 1, got {block_size}")
+    if mode not in MODES:
+        raise InvalidInput("mode", f"expected one of {sorted(MODES)}, got {mode!r}")
+    matcher = cv2.StereoSGBM.create(
+        minDisparity=min_disparity, numDisparities=num_disparities, blockSize=block_size,
+        P1=8 * block_size**2, P2=32 * block_size**2, disp12MaxDiff=disp12_max_diff,
+        uniquenessRatio=uniqueness_ratio, speckleWindowSize=speckle_window_size, speckleRange=speckle_range,
+        mode=MODES[mode])
+    raw = np.asarray(matcher.compute(gl, gr), np.int16)
+    disp = raw.astype(np.float32) / DISP_SCALE
+    disp[raw < min_disparity * DISP_SCALE] = np.nan
+    return disp
+
+
+def stereo_to_points(left: NDArray[Any], right: NDArray[Any], K: NDArray[np.floating], baseline_m: float,
+                     doffs_px: float = 0.0, max_depth_m: float = 10.0, num_disparities: int = 128,
+                     block_size: int = 5, stride: int = 1) -> NDArray[np.float32]:
+    """Optical-frame points (z forward, x right, y down) of a rectified pair: SGBM, then
+    ``Z = f B / (d + doffs)`` with ``f = K[0, 0]``, then back-projection through ``K``.
+
+    :param K: (3, 3) intrinsics of the rectified left camera [px].
+    :param baseline_m: distance between the optical centres [m].
+    :param doffs_px: principal-point x offset between the cameras [px].
+    :param max_depth_m: points with Z above this [m] are dropped (stereo depth error grows as Z^2).
+    :param stride: keep every ``stride``-th row and column of the disparity image.
+    :returns: float32 (N, 3) [m] in row-major pixel order.
+    :raises InvalidInput: on bad images, intrinsics or parameters.
+    """
+    if not (math.isfinite(max_depth_m) and max_depth_m > 0):
+        raise InvalidInput("max_depth_m", f"expected a finite value > 0, got {max_depth_m!r}")
+    k = np.asarray(K, np.float64)
+    if k.shape != (3, 3):
+        raise InvalidInput("K", f"shape {k.shape}, expected (3, 3)", "intrinsics")
+    disp = sgbm_disparity(left, right, num_disparities, block_size)
+    depth = disparity_to_depth(disp, float(k[0, 0]), baseline_m, doffs_px)
+    with np.errstate(invalid="ignore"):
+        depth[~(depth <= max_depth_m)] = np.nan
+    return depth_to_points(depth, k, stride=stride)
