@@ -48,12 +48,17 @@ def require_token(request: Request,
         raise HTTPException(403, "invalid token")
 
 
-def require_read(request: Request,
-                 cred: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]) -> None:
-    """Reads follow ``read_access``: open, open on loopback (others need the token), or token only."""
+def require_read(request: Request) -> None:
+    """Reads follow ``read_access``: open, open on loopback (others need the token), or token only.
+
+    Reads are open by default, so the OpenAPI schema declares no security for them; the header is
+    read here directly.
+    """
     mode = request.app.state.read_access
     if mode == "open" or (mode == "loopback" and _is_loopback(request.client.host if request.client else "")):
         return
+    scheme, _, token = request.headers.get("authorization", "").partition(" ")
+    cred = HTTPAuthorizationCredentials(scheme=scheme, credentials=token) if scheme.lower() == "bearer" else None
     require_token(request, cred)
 
 
@@ -126,13 +131,16 @@ def build_router() -> APIRouter:
     @router.get("/maps/{name}", tags=["maps"], response_class=Response,
                 responses={200: {"content": {"application/msgpack": {}, "image/png": {}}},
                            404: {"description": "no map yet"}, 422: {"description": "bad selector"}})
-    def get_map(name: Literal["elevation", "fused"], fuser: FuserDep,
+    def get_map(name: Literal["elevation", "fused"], fuser: FuserDep, request: Request,
                 layers: Annotated[str | None, Query(description="comma-separated layer names",
                                                     pattern=LAYERS_PATTERN)] = None,
                 bbox: Annotated[str | None, Query(description="xmin,ymin,xmax,ymax in odom metres",
                                                   pattern=BBOX_PATTERN)] = None,
                 format: Literal["msgpack", "png"] = "msgpack") -> Response:
         assert name in MAPS
+        unknown = sorted(set(request.query_params) - {"layers", "bbox", "format"})
+        if unknown:
+            raise HTTPException(422, f"unknown query parameter(s) {unknown}; known: layers, bbox, format")
         params = {k: v for k, v in (("layers", layers), ("bbox", bbox), ("format", format)) if v}
         try:
             q: MapQuery = parse_query(params)

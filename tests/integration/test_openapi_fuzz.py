@@ -63,7 +63,7 @@ def _up(url: str) -> bool:
 
 
 @SCHEMA.parametrize()
-@settings(max_examples=25, deadline=None, suppress_health_check=list(HealthCheck))
+@settings(max_examples=60, deadline=None, suppress_health_check=list(HealthCheck), derandomize=True)
 def test_api_conforms_to_its_schema(case: schemathesis.Case, server: str) -> None:
     # Two endpoints check rules JSON Schema cannot state, so a schema-valid request may rightly get a 4xx:
     # PATCH /config (weights summing to 1, sparse < dense) and GET /maps/{name} (bbox min <= max and
