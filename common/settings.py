@@ -62,8 +62,8 @@ class TraversabilitySettings(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     slope_critical_deg: float = Field(30.0, gt=0.0, le=90.0)
-    step_critical_m: float = Field(0.15, gt=0.0)
-    roughness_critical_m: float = Field(0.05, gt=0.0)
+    step_critical_m: float = Field(0.15, gt=0.0, le=10.0)
+    roughness_critical_m: float = Field(0.05, gt=0.0, le=10.0)
     weights: FeatureWeights = FeatureWeights()
     hard_veto: bool = Field(True, description="T_g = 0 where any feature is above its critical value")
 
@@ -115,7 +115,7 @@ class AppearanceSettings(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     half_life_s: float = Field(2.0, gt=0.0, le=3600.0, description="class evidence halves every this long [s]")
-    min_evidence: float = Field(0.05, ge=0.0, description="cells with less total evidence have no class")
+    min_evidence: float = Field(0.05, ge=0.0, le=1e6, description="cells with less total evidence have no class")
 
 
 class SegmenterTunables(BaseModel):
