@@ -61,9 +61,9 @@ class TraversabilitySettings(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    slope_critical_deg: float = Field(30.0, gt=0.0, le=90.0)
-    step_critical_m: float = Field(0.15, gt=0.0, le=10.0)
-    roughness_critical_m: float = Field(0.05, gt=0.0, le=10.0)
+    slope_critical_deg: float = Field(30.0, ge=0.01, le=90.0)
+    step_critical_m: float = Field(0.15, ge=1e-4, le=10.0)
+    roughness_critical_m: float = Field(0.05, ge=1e-4, le=10.0)
     weights: FeatureWeights = FeatureWeights()
     hard_veto: bool = Field(True, description="T_g = 0 where any feature is above its critical value")
 
