@@ -1,7 +1,11 @@
-"""``python -m services.sim``: run the synthetic data source until SIGINT/SIGTERM.
+"""``python -m services.sim``: run the simulated vehicle until SIGINT/SIGTERM.
 
 Settings come from the environment (``TTA_ROBOT``, ``TTA_ZENOH__CONNECT='["tcp/127.0.0.1:7447"]'``,
-``TTA_SIM__RATE_HZ``, ``TTA_SIM__CAMERA_RATE_HZ``, ``TTA_SIM__SEED``, ...).
+``TTA_SIM__RATE_HZ``, ``TTA_SIM__CAMERA_RATE_HZ``, ``TTA_SIM__SEED``, ``TTA_SIM__CAMERA__STEREO``,
+``TTA_SIM__DROP='["lidar@20s-35s"]'``, ...); the options below override them. Faults name a stream
+(``lidar``, ``odom``, ``camera_<name>``, ``stereo_<name>``) and a window of simulation time.
+
+``python -m services.sim dataset ...`` writes a segmentation data set instead (see its ``--help``).
 """
 
 from __future__ import annotations
@@ -19,7 +23,8 @@ import zenoh
 from pydantic import ValidationError
 
 from common.transport import open_session
-from services.sim.service import SimSettings, run
+from services.sim.service import run
+from services.sim.settings import SimParams, SimSettings
 
 log = logging.getLogger("services.sim")
 
@@ -43,17 +48,37 @@ def _stop_on_signals(stop: threading.Event) -> Iterator[None]:
             signal.signal(s, h)
 
 
+def _with_options(settings: SimSettings, args: argparse.Namespace) -> SimSettings:
+    """The settings with the command-line options applied (validated again as a whole)."""
+    sim = settings.sim.model_dump(exclude={"camera": {"focal_px"}})
+    if args.seed is not None:
+        sim["seed"] = args.seed
+    sim["drop"] = [*sim["drop"], *args.drop]
+    if args.stereo:
+        sim["camera"]["stereo"] = True
+    return settings.model_copy(update={"sim": SimParams.model_validate(sim)})
+
+
 def main(argv: Sequence[str] | None = None, stop: threading.Event | None = None) -> int:
     """Run the simulator; returns the exit code (0 after a clean stop, 1 without a router, 2 on bad
     settings). ``stop`` lets an embedding process end it; signals set it too."""
     parser = argparse.ArgumentParser(prog="python -m services.sim", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["dataset"]:
+        from services.sim.dataset import main as dataset_main
+
+        return dataset_main(argv[1:])
     parser.add_argument("--log-level", default="info", choices=("debug", "info", "warning", "error"))
+    parser.add_argument("--seed", type=int, help="seed of the world and of all noise (TTA_SIM__SEED)")
+    parser.add_argument("--drop", action="append", default=[], metavar="STREAM@T0s-T1s",
+                        help="silence a stream for a window of simulation time, e.g. lidar@20s-35s (repeatable)")
+    parser.add_argument("--stereo", action="store_true", help="also publish stereo pairs (TTA_SIM__CAMERA__STEREO)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
-        settings = SimSettings()
+        settings = _with_options(SimSettings(), args)
     except ValidationError as e:
         log.error("invalid settings: %s", e)
         return 2

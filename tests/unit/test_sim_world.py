@@ -1,4 +1,5 @@
-"""The synthetic world: exact ray hits against hand-computed ranges, sensor models, determinism."""
+"""The simulated course: every patch realises its nominal step/roughness/slope (measured from the true
+heightfield with numpy), the hole, the obstacles, the walking person, determinism from the seed."""
 
 from __future__ import annotations
 
@@ -7,230 +8,180 @@ import math
 import numpy as np
 import pytest
 
-from common.classes import COLORS_RGB, UNKNOWN, TerrainClass
-from common.geometry import R_BODY_OPTICAL, check_rigid, rot_y, transform_points, translation
-from services.sim.service import Ticker
-from services.sim.world import (
-    StereoDepth,
-    Trajectory,
-    Vlp16,
-    World,
-    camera_intrinsics,
-    camera_mount,
-    class_at,
-    default_world,
-    height_at,
-    lidar_mount,
-    lidar_scan,
-    raycast,
-    render_camera,
-)
+from common.classes import TerrainClass
+from services.sim import course as C
+from services.sim.terrain import build_terrain, profile_knots
+from services.sim.world import World, default_world
 
-HW = (240, 320)
+# Tolerances of the measured values against the nominal ones.
+SLOPE_TOL_DEG = 0.1
+ROUGHNESS_TOL = 0.02  # relative
+STEP_TOL_M = 0.001
+TABLE8 = {  # the paper's Table 8: step [cm], roughness [cm], slope [deg], and the class chosen for it
+    "flat_asphalt": (0.0, 0.3, 0.5, TerrainClass.ASPHALT_ROAD),
+    "packed_dirt_ruts": (1.0, 1.2, 2.0, TerrainClass.ROUGH_ROAD),
+    "gravel": (2.0, 2.5, 4.0, TerrainClass.VERY_ROUGH_ROAD),
+    "tufted_grass": (3.0, 3.0, 3.0, TerrainClass.LOW_GRASS),
+    "ramp_edge_10cm": (10.0, 0.5, 5.0, TerrainClass.SMOOTH_ROAD),
+    "stair_step_15cm": (15.0, 0.6, 0.0, TerrainClass.PAVEMENT),
+}
 
 
-def unit(*v: float) -> np.ndarray:
-    a = np.asarray(v, np.float64)
-    return a / np.linalg.norm(a)
+@pytest.fixture(scope="module")
+def world() -> World:
+    return default_world(0)
 
 
-def cast_one(origin: tuple[float, float, float], direction: np.ndarray,
-             world: World | None = None) -> tuple[float, int]:
-    t, cls = raycast(world or default_world(), np.asarray(origin), direction[None, :], 100.0)
-    return float(t[0]), int(cls[0])
+def patch_cells(world: World, p: C.Patch) -> tuple[np.ndarray, ...]:
+    """x, y, true height and relief [m] of the cells whose centres lie in the patch, as 2-D blocks."""
+    g = world.geometry
+    xs = g.origin_xy_m[0] + np.arange(g.shape[0]) * g.resolution_m
+    ys = g.origin_xy_m[1] + np.arange(g.shape[1]) * g.resolution_m
+    ix = np.flatnonzero((xs >= p.rect.x0) & (xs < p.rect.x1))
+    iy = np.flatnonzero((ys >= p.rect.y0) & (ys < p.rect.y1))
+    block = np.ix_(ix, iy)
+    x, y = np.meshgrid(xs[ix], ys[iy], indexing="ij")
+    return x, y, world.terrain.height_m[block].astype(np.float64), world.terrain.relief_m[block].astype(np.float64)
 
 
-# --- primitives --------------------------------------------------------------------------------
+def measure(world: World, p: C.Patch) -> tuple[float, float, float]:
+    """(slope [deg], roughness [m], step [m]) of a patch from its true heights.
 
-def test_downward_ray_hits_ground_at_its_height() -> None:
-    t, cls = cast_one((0.3, -4.0, 2.0), unit(0, 0, -1))
-    assert t == pytest.approx(2.0, abs=1e-12)
-    assert cls == TerrainClass.ASPHALT_ROAD
-
-
-def test_oblique_ray_hits_ground_at_hand_range() -> None:
-    t, _ = cast_one((0.0, 0.0, 1.0), unit(1, 0, -1))
-    assert t == pytest.approx(math.sqrt(2.0), abs=1e-12)
-
-
-def test_horizontal_ray_hits_box_side() -> None:
-    # box x 2.5..3.5, y 1..2, z 0..0.5; ray along +x at y = 1.5, z = 0.25
-    t, cls = cast_one((0.0, 1.5, 0.25), unit(1, 0, 0))
-    assert t == pytest.approx(2.5, abs=1e-12)
-    assert cls == TerrainClass.OBJECTS
-
-
-def test_oblique_ray_hits_box_top() -> None:
-    # from (0, 1.5, 1) towards (6, 1.5, 0): z = 1 - x / 6 reaches the top (0.5) at x = 3, inside the box
-    t, cls = cast_one((0.0, 1.5, 1.0), unit(6, 0, -1))
-    assert t == pytest.approx(math.hypot(3.0, 0.5), abs=1e-12)
-    assert cls == TerrainClass.OBJECTS
+    The relief (heights without texture) only tells the base cells from the feature cells: its plane
+    gradient is the median cell difference (features are flat), its base level the median offset.
+    Then, on the true heights: slope = least-squares plane through the base cells, roughness = std of
+    their residuals, step = mean residual of the feature cells minus that of the base cells.
+    """
+    x, y, h, rel = patch_cells(world, p)
+    res = world.geometry.resolution_m
+    gx, gy = np.median(np.diff(rel, axis=0)) / res, np.median(np.diff(rel, axis=1)) / res
+    flat = rel - gx * x - gy * y
+    base = np.abs(flat - np.median(flat)) < 1e-3
+    A = np.stack([x[base], y[base], np.ones(int(base.sum()))], axis=1)
+    c = np.linalg.lstsq(A, h[base], rcond=None)[0]
+    resid = h - (c[0] * x + c[1] * y + c[2])
+    step = abs(resid[~base].mean() - resid[base].mean()) if (~base).any() else 0.0
+    return math.degrees(math.atan(math.hypot(c[0], c[1]))), float(resid[base].std()), float(step)
 
 
-def test_ramp_height_at_its_middle_is_half() -> None:
-    # ramp x 2..4, y -2.5..-1, height 0.3
-    assert float(height_at(default_world(), 3.0, -1.75)) == pytest.approx(0.15)
-    assert int(class_at(default_world(), 3.0, -1.75)) == TerrainClass.ROUGH_ROAD
+def test_the_six_table8_surfaces_are_on_the_course_with_their_classes(world: World) -> None:
+    got = {p.name: p for p in world.patches() if p.table8}
+    assert set(got) == set(TABLE8)
+    for name, (step_cm, rough_cm, slope_deg, cls) in TABLE8.items():
+        p = got[name]
+        assert (p.step_m, p.roughness_m, p.slope_deg, p.cls) == pytest.approx((step_cm / 100, rough_cm / 100,
+                                                                                slope_deg, cls))
+        cx, cy = p.rect.center
+        assert int(world.class_at(cx, cy)) == cls
 
 
-def test_height_and_class_of_ground_and_box_top() -> None:
-    x, y = np.array([0.0, 3.0, 3.9]), np.array([0.0, 1.5, -1.75])
-    np.testing.assert_allclose(height_at(default_world(), x, y), [0.0, 0.5, 0.3 * 1.9 / 2.0])
-    assert class_at(default_world(), x, y).tolist() == [TerrainClass.ASPHALT_ROAD, TerrainClass.OBJECTS,
-                                                         TerrainClass.ROUGH_ROAD]
+@pytest.mark.parametrize("name", [p.name for p in default_world(0).patches() if p.feature != "hole"])
+def test_patch_heights_have_the_nominal_slope_roughness_and_step(world: World, name: str) -> None:
+    p = next(q for q in world.patches() if q.name == name)
+    slope, rough, step = measure(world, p)
+    assert slope == pytest.approx(p.slope_deg, abs=SLOPE_TOL_DEG)
+    assert rough == pytest.approx(p.roughness_m, rel=ROUGHNESS_TOL)
+    assert step == pytest.approx(p.step_m, abs=STEP_TOL_M)
 
 
-def test_downward_ray_hits_ramp_top() -> None:
-    t, cls = cast_one((3.0, -1.75, 2.0), unit(0, 0, -1))
-    assert t == pytest.approx(2.0 - 0.15, abs=1e-12)
-    assert cls == TerrainClass.ROUGH_ROAD
+def test_patches_hold_at_one_centimetre_cells_too() -> None:
+    w = World(build_terrain(0, 0.01))
+    for name in ("gravel", "stair_step_15cm", "ramp_edge_10cm"):
+        p = next(q for q in w.patches() if q.name == name)
+        slope, rough, step = measure(w, p)
+        assert (slope, rough, step) == pytest.approx((p.slope_deg, p.roughness_m, p.step_m),
+                                                     abs=max(SLOPE_TOL_DEG, STEP_TOL_M))
+        assert rough == pytest.approx(p.roughness_m, rel=ROUGHNESS_TOL)
 
 
-def test_ramp_back_and_side_faces_block_rays() -> None:
-    t_back, cls_back = cast_one((5.0, -1.75, 0.1), unit(-1, 0, 0))
-    assert (t_back, cls_back) == (pytest.approx(1.0, abs=1e-12), TerrainClass.ROUGH_ROAD)
-    # side face y = -1 at x = 3 is 0.15 m tall: a ray at z = 0.05 along -y hits it
-    t_side, _ = cast_one((3.0, 0.0, 0.05), unit(0, -1, 0))
-    assert t_side == pytest.approx(1.0, abs=1e-12)
+def test_the_hole_is_30_cm_deep_and_60_cm_wide(world: World) -> None:
+    hole = C.HOLE
+    assert hole.rect.size == pytest.approx((0.6, 0.6))
+    cx, cy = hole.rect.center
+    a = np.linspace(-0.25, 0.25, 26)
+    inside = world.height_at(cx + a[:, None], cy + a[None, :])
+    ring_a = np.linspace(0.0, 2 * np.pi, 200, endpoint=False)
+    ring = world.height_at(cx + 0.45 * np.cos(ring_a), cy + 0.45 * np.sin(ring_a))
+    assert float(np.median(ring) - np.median(inside)) == pytest.approx(0.30, abs=0.005)
+    assert np.all(world.class_at(cx + a, cy) == TerrainClass.MUD)
 
 
-def test_ray_over_everything_is_a_miss() -> None:
-    t, cls = cast_one((0.0, -1.75, 0.5), unit(1, 0, 0))
-    assert math.isnan(t)
-    assert cls == UNKNOWN
+def test_obstacles_are_raised_blocks_of_their_class(world: World) -> None:
+    probe_dx = {"vehicle_body": 1.8}  # the cabin stands on the body's centre
+    for o in C.OBSTACLES:
+        cx, cy = o.center_xy
+        x = cx + probe_dx.get(o.name, 0.0)
+        assert int(world.class_at(x, cy)) == o.cls, o.name
+        half_y = o.size_m[1] / 2 if o.shape in ("box", "gable") else o.size_m[0]
+        ground = float(world.height_at(cx, cy + half_y + 0.3))
+        top = float(world.height_at(x, cy)) - ground
+        # tops carry the obstacle's texture (vegetation 3 cm)
+        assert top == pytest.approx(o.height_m + o.ridge_m, abs=0.1), o.name
+    assert {o.cls for o in C.OBSTACLES} == {TerrainClass.HOUSE, TerrainClass.VEHICLE, TerrainClass.OBJECTS,
+                                             TerrainClass.VEGETATION}
 
 
-def test_hits_beyond_max_range_are_misses() -> None:
-    t, cls = raycast(World(), np.array([0.0, 0.0, 1.0]), unit(1, 0, -0.01)[None, :], 50.0)
-    assert np.isnan(t[0]) and cls[0] == UNKNOWN
+def test_the_person_walks_and_its_height_and_class_follow(world: World) -> None:
+    (x0, y0), (x1, y1) = world.person_xy(0.0), world.person_xy(2.0)
+    assert (x0, y0) == pytest.approx(C.WALKER.a)
+    assert math.dist((x0, y0), (x1, y1)) == pytest.approx(2.0 * C.WALKER.speed_mps)
+    assert int(world.class_at(x1, y1, t=2.0)) == TerrainClass.PERSON
+    assert float(world.height_at(x1, y1, t=2.0)) == pytest.approx(C.WALKER.height_m, abs=0.02)
+    assert int(world.class_at(x1, y1, t=0.0)) != TerrainClass.PERSON
+    assert float(world.height_at(x1, y1, t=0.0)) < 0.1
+    h, c = world.heightfield(2.0)
+    ix, iy = world.geometry.index_of(np.array([x1, y1]))
+    assert c[ix, iy] == TerrainClass.PERSON and h[ix, iy] == pytest.approx(C.WALKER.height_m, abs=0.02)
+    win, mask, _ = world.person_footprint(2.0)
+    g = world.geometry
+    cx, cy = np.meshgrid(g.origin_xy_m[0] + np.arange(win[0].start, win[0].stop) * g.resolution_m,
+                         g.origin_xy_m[1] + np.arange(win[1].start, win[1].stop) * g.resolution_m, indexing="ij")
+    assert 300 < mask.sum() < 700  # pi * 0.25^2 / 0.02^2 = 491 cells
+    assert np.array_equal(world.class_at(cx, cy, t=2.0), c[win])
+    np.testing.assert_allclose(world.height_at(cx, cy, t=2.0), h[win], atol=1e-6)
+    assert not np.any(world.terrain.class_id == TerrainClass.PERSON)  # the static course has no person
 
 
-def test_vertical_rays_agree_with_height_and_class_maps() -> None:
-    world = default_world()
-    x, y = np.meshgrid(np.linspace(-4.0, 4.5, 86), np.linspace(-3.0, 3.0, 61), indexing="ij")
-    origins = np.stack([x.ravel(), y.ravel(), np.full(x.size, 5.0)], axis=1)
-    dirs = np.tile([0.0, 0.0, -1.0], (x.size, 1))
-    t, cls = raycast(world, origins, dirs, 100.0)
-    np.testing.assert_allclose(5.0 - t, height_at(world, x.ravel(), y.ravel()), atol=1e-9)
-    assert np.array_equal(cls, class_at(world, x.ravel(), y.ravel()))
+def test_the_scene_restamps_only_the_person(world: World) -> None:
+    scene = world.scene()
+    before = scene.field.height.copy()
+    scene.set_time(3.0)
+    scene.set_time(0.0)
+    assert np.array_equal(scene.field.height, before)
+    scene.set_time(3.0)
+    changed = np.argwhere(scene.field.height != before)
+    assert 0 < len(changed) < 2000
+    px, py = world.person_xy(3.0)
+    ix, iy = world.geometry.index_of(np.array([px, py]))
+    assert scene.field.classes[ix + 1, iy + 1] == TerrainClass.PERSON
 
 
-# --- LiDAR -------------------------------------------------------------------------------------
-
-def test_lidar_over_flat_ground_sees_the_ground_only() -> None:
-    params = Vlp16()
-    T = translation(0.0, 0.0, 0.8)
-    pts = lidar_scan(World(), T, params, np.random.default_rng(1))
-    # the 8 beams below the horizon (-15..-1 deg) all hit within 100 m (the -1 deg beam at 45.8 m)
-    n_azimuth = round(360.0 / params.azimuth_step_deg)
-    assert pts.dtype == np.float32 and pts.shape == (8 * n_azimuth, 3)
-    z_odom = transform_points(T, pts)[:, 2]
-    # range noise 0.03 m moves a point along its beam, so z by at most sigma * sin(15 deg) per sigma
-    assert np.max(np.abs(z_odom)) < 5 * params.range_sigma_m
-    assert abs(float(np.mean(z_odom))) < 1e-3
+def test_lane_profiles_start_and_end_level(world: World) -> None:
+    for lane in C.LANES:
+        u0, z0, k, edge = profile_knots(lane)
+        end = z0[-1] + k[-1] * lane.segments[-1].length_m + edge[-1]
+        assert z0[0] == 0.0 and end == pytest.approx(0.0, abs=1e-12), lane.name
+    # the south lane's start and the lawn well away from every lane sit at z = 0 (up to texture)
+    assert abs(float(world.height_at(3.3, -4.25))) < 0.02
+    assert abs(float(world.height_at(10.0, 2.0))) < 0.03
 
 
-def test_lidar_range_noise_has_the_configured_sigma() -> None:
-    params = Vlp16()
-    pts = lidar_scan(World(), translation(0.0, 0.0, 0.8), params, np.random.default_rng(2))
-    r = np.linalg.norm(pts.astype(np.float64), axis=1)
-    r_true = 0.8 / np.abs(pts[:, 2] / r)  # exact range along each beam to z = -0.8 in the sensor frame
-    assert np.std(r - r_true) == pytest.approx(params.range_sigma_m, rel=0.1)
+def test_outside_the_course_is_level_lawn(world: World) -> None:
+    assert float(world.height_at(-5.0, 0.0)) == 0.0 and float(world.height_at(3.0, 9.0)) == 0.0
+    assert int(world.class_at(25.0, 0.0)) == C.LAWN_CLASS
 
 
-def test_lidar_scan_of_default_world_has_full_rate_point_count() -> None:
-    pts = lidar_scan(default_world(), Trajectory().pose_at(0.0) @ lidar_mount(), Vlp16(),
-                     np.random.default_rng(0))
-    assert 7200 <= len(pts) <= 16 * 900
-    assert len(lidar_scan(World(), translation(0, 0, 0.8), Vlp16(azimuth_step_deg=0.2),
-                          np.random.default_rng(0))) == 8 * 1800
+def test_the_same_seed_builds_the_same_world_and_another_seed_another() -> None:
+    a, b, c = build_terrain(5), build_terrain(5), build_terrain(6)
+    for name in ("height_m", "relief_m", "class_id", "albedo", "ride_m"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    assert not np.array_equal(a.height_m, c.height_m)
+    assert a.patches == c.patches  # the layout is fixed; only the random texture and features change
 
 
-# --- camera ------------------------------------------------------------------------------------
-
-def test_camera_looking_down_sees_constant_depth() -> None:
-    height = 2.0
-    T = translation(0.0, 0.0, height) @ rot_y(math.pi / 2) @ R_BODY_OPTICAL  # optical z = -z of odom
-    K = camera_intrinsics()
-    frame = render_camera(World(), T, K, HW, np.random.default_rng(3))
-    sigma = height**2 * StereoDepth().disparity_sigma_px / (K[0, 0] * StereoDepth().baseline_m)
-    assert abs(float(frame.depth[120, 160]) - height) < 5 * sigma
-    assert np.all(np.isfinite(frame.depth))
-    assert float(np.mean(frame.depth)) == pytest.approx(height, abs=1e-3)
-    assert float(np.std(frame.depth)) == pytest.approx(sigma, rel=0.05)
-    assert np.all(frame.class_ids == TerrainClass.ASPHALT_ROAD)
-
-
-def test_mounted_camera_centre_pixel_depth_matches_pitch() -> None:
-    # optical axis from (0.2, 0, 0.6) pitched 20 deg down meets the ground 0.6 / sin(20 deg) away
-    frame = render_camera(World(), camera_mount(), camera_intrinsics(), HW, np.random.default_rng(4))
-    z = 0.6 / math.sin(math.radians(20.0))
-    assert float(frame.depth[120, 160]) == pytest.approx(z, abs=5 * z**2 * 0.15 / (200 * 0.12))
-    assert frame.class_ids[0, 160] == TerrainClass.SKY and np.isnan(frame.depth[0, 160])
-
-
-def test_depth_is_dropped_beyond_ten_metres() -> None:
-    frame = render_camera(World(), camera_mount(), camera_intrinsics(), HW, np.random.default_rng(5))
-    ground = frame.class_ids == TerrainClass.ASPHALT_ROAD
-    assert np.nanmax(frame.depth) <= 10.0
-    assert np.any(ground & np.isnan(frame.depth))  # ground far away near the horizon has no depth
-    assert np.all(np.isnan(frame.depth[~ground]))
-
-
-def test_rgb_matches_class_colours_within_texture() -> None:
-    T = Trajectory().pose_at(0.0) @ camera_mount()
-    frame = render_camera(default_world(), T, camera_intrinsics(), HW, np.random.default_rng(6), texture=12)
-    assert frame.rgb.shape == (*HW, 3) and frame.rgb.dtype == np.uint8
-    expected = np.asarray(COLORS_RGB, np.int16)[frame.class_ids]
-    diff = frame.rgb.astype(np.int16) - expected
-    assert np.max(np.abs(diff)) <= 12
-    assert np.std(diff) > 3  # textured, not flat colour
-    seen = set(np.unique(frame.class_ids).tolist())
-    assert {TerrainClass.SKY, TerrainClass.ASPHALT_ROAD, TerrainClass.ROUGH_ROAD,
-            TerrainClass.OBJECTS} <= seen
-
-
-def test_same_seed_gives_identical_frames() -> None:
-    world, pose = default_world(), Trajectory().pose_at(2.0)
-
-    def once() -> tuple[np.ndarray, ...]:
-        rng = np.random.default_rng(42)
-        pts = lidar_scan(world, pose @ lidar_mount(), Vlp16(), rng)
-        return (pts, *render_camera(world, pose @ camera_mount(), camera_intrinsics(), HW, rng))
-
-    a, b = once(), once()
-    for x, y in zip(a, b, strict=True):
-        assert np.array_equal(x, y, equal_nan=True)
-    c = render_camera(world, pose @ camera_mount(), camera_intrinsics(), HW, np.random.default_rng(43))
-    assert not np.array_equal(a[1], c.rgb)
-
-
-# --- trajectory and pacing ------------------------------------------------------------------------
-
-def test_trajectory_is_rigid_and_moves_at_its_speed() -> None:
-    traj = Trajectory()
-    poses = [traj.pose_at(t) for t in np.arange(0.0, 32.0, 0.1)]
-    for T in poses:
-        check_rigid(T, "pose")
-    steps = [np.linalg.norm(b[:3, 3] - a[:3, 3]) for a, b in zip(poses, poses[1:], strict=False)]
-    assert np.allclose(steps, 0.03, rtol=1e-3)
-    heading = poses[0][:3, 0]
-    assert np.allclose(heading, [1.0, 0.0, 0.0]) and np.allclose(poses[0][:3, 3], [0.0, -1.5, 0.0])
-    assert np.array_equal(traj.pose_at(7.3), traj.pose_at(7.3))
-
-
-def test_default_loop_keeps_clear_of_obstacles() -> None:
-    traj, world = Trajectory(), default_world()
-    a = np.linspace(0.0, 2 * np.pi, 720)
-    for margin in (0.0, 0.5):  # the path and a 0.5 m band either side of it
-        r = traj.radius_m + np.array([-margin, margin])[:, None]
-        assert np.all(height_at(world, r * np.cos(a), r * np.sin(a)) == 0.0)
-
-
-def test_ticker_keeps_a_fixed_grid_and_skips_after_overruns() -> None:
-    tick = Ticker(0.1, t0=100.0)
-    assert tick.due(100.0) and tick.advance(100.02) == 0 and tick.next_s == pytest.approx(100.1)
-    assert not tick.due(100.09)
-    assert tick.advance(100.13) == 0 and tick.next_s == pytest.approx(100.2)  # late start, no drift
-    assert tick.advance(100.45) == 2 and tick.next_s == pytest.approx(100.5)  # overran: skip, no burst
-    assert tick.skipped == 2
+def test_grid_covers_the_course_at_the_asked_resolution(world: World) -> None:
+    g = world.geometry
+    assert g.resolution_m == 0.02 and g.shape == (1000, 600)
+    assert g.center_of(0, 0) == pytest.approx((0.01, -5.99))
+    assert world.terrain.height_m.dtype == np.float32 and world.terrain.class_id.dtype == np.uint8
+    assert int(world.terrain.class_id.max()) < 13
