@@ -44,7 +44,8 @@ class MapperParams(BaseModel):
     sgbm_num_disparities: int = Field(64, ge=16, multiple_of=16)
     sgbm_block_size: int = Field(5, ge=1)
     # features
-    step_radius_cells: int = Field(0, ge=0, description="0: step to the 4-neighbours; >0: window max-min")
+    step_radius_cells: int = Field(
+        1, ge=0, description="0: step to the 4-neighbours; >0: highest minus lowest in the (2r+1)^2 window")
     roughness_radius_cells: int = Field(1, ge=1)
 
     @model_validator(mode="after")
