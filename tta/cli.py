@@ -120,6 +120,7 @@ def parser() -> argparse.ArgumentParser:
     b.add_argument("what", choices=["mapper", "fuser"])
     b.add_argument("--quick", action="store_true", help="smoke run: few repeats, 100k-point cloud")
     b.set_defaults(fn=cmd_bench)
+    sub.add_parser("eval", help="accuracy against the simulator's ground truth (see tta eval --help)")
     sub.add_parser("map", help="offline: map recorded point clouds (tta map FILE... -o OUT; see tta map --help)")
     return p
 
@@ -132,6 +133,10 @@ def main(argv: list[str] | None = None) -> int:
         from services.mapper.offline import main as map_main
 
         return int(map_main(args[1:]))
+    if args[:1] == ["eval"]:
+        from services.evaluation.report import main as eval_main
+
+        return int(eval_main(args[1:]))
     if args[:1] == ["sim"]:
         from services.sim.__main__ import main as sim_main
 
