@@ -53,8 +53,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="tta eval", description=__doc__)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--duration", type=float, default=60.0, help="simulated seconds of driving per run")
-    ap.add_argument("--start", type=float, default=21.0, help="start on the lap [m driven]")
+    ap.add_argument("--start", type=float, default=19.0, help="start on the lap [m driven]")
+    ap.add_argument("--live", action="store_true",
+                    help="start the whole system (tta up) with the simulator and score the maps it publishes, "
+                         "in real time; default: the same processing in simulated time, in this process")
     a = ap.parse_args(argv)
-    res = evaluate(a.seed, a.duration, a.start)
+    if a.live:
+        from services.evaluation.live import run_live
+
+        res: dict[str, Any] = {"mode": "live", "seed": a.seed, "duration_s": a.duration, "start_s_m": a.start}
+        for name, depth in (("lidar", False), ("lidar_stereo", True)):
+            res[name] = run_live(a.seed, a.duration, a.start, depth)
+    else:
+        res = evaluate(a.seed, a.duration, a.start)
     sys.stdout.write(table7(res) + "\n\n" + table8(res, a.seed) + "\n" + json.dumps(res) + "\n")
     return 0

@@ -61,7 +61,10 @@ class Mapper(Service):
             self._on_odom(item.key, item.payload)
         changed = 0
         for inbox, kind in ((self.lidar_in, "lidar"), (self.image_in, "depth"), (self.stereo_in, "stereo")):
-            for item in inbox.take():
+            items = inbox.take()
+            if kind == "depth" and not self.params.depth_inputs:
+                continue
+            for item in items:
                 changed += self._on_range(item.key, item.payload, kind)
         self.counters.set("dropped", self.lidar_in.dropped + self.image_in.dropped + self.stereo_in.dropped)
         if changed:

@@ -39,6 +39,7 @@ class MapperParams(BaseModel):
     max_points: int = Field(2_000_000, ge=1, description="clouds larger than this are rejected")
     nonfinite_points: Literal["reject", "drop"] = Field(
         "reject", description="a cloud with NaN/Inf points is rejected whole, or those points are dropped")
+    depth_inputs: bool = Field(True, description="integrate camera depth images (False: LiDAR and stereo only)")
     depth_stride: int = Field(2, ge=1, description="use every n-th depth pixel in each direction")
     depth_max_range_m: float = Field(10.0, gt=0.0)
     sgbm_num_disparities: int = Field(64, ge=16, multiple_of=16)
