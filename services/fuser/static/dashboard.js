@@ -11,9 +11,14 @@ function rangeOf(layer) {
 
 function refreshMap() {
   const layer = $("layer").value;
-  const img = new Image();
-  img.onload = () => { $("map").src = img.src; };
-  img.src = `maps/fused?format=png&layers=${layer}&t=${Date.now()}`;
+  fetch(`maps/fused?format=png&layers=${layer}`, { cache: "no-store" })
+    .then((res) => (res.ok ? res.blob() : null))
+    .then((blob) => {
+      if (!blob) return;
+      const old = $("map").src;
+      $("map").src = URL.createObjectURL(blob);
+      if (old.startsWith("blob:")) URL.revokeObjectURL(old);
+    }).catch(() => {});
   const r = rangeOf(layer);
   $("bar").className = "bar " + (layer.startsWith("t_") ? "scores" : "viridis");
   $("lo").textContent = r ? r[0] : "min";
