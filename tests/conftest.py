@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import socket
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -13,15 +12,10 @@ import zenoh
 
 from common.settings import ZenohSettings
 from common.transport import open_session
+from tta.launch import free_port
 
 REPO = Path(__file__).resolve().parents[1]
 T = TypeVar("T")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def wait_for(fn: Callable[[], T], timeout_s: float = 10.0, interval_s: float = 0.05, what: str = "condition") -> T:

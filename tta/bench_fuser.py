@@ -5,11 +5,6 @@ Prints a table and a JSON line of named figures (milliseconds unless the name sa
 
 from __future__ import annotations
 
-import os
-import signal
-import socket
-import subprocess
-import sys
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -27,12 +22,7 @@ from common.settings import Tunables, ZenohSettings
 from common.transport import open_session
 from services.fuser.service import Evidence, score_layers
 from tta.bench import median, timed
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+from tta.launch import start_system
 
 
 def _elevation(rng: np.random.Generator) -> GridMap:
@@ -66,15 +56,6 @@ def bench_kernel(repeat: int) -> dict[str, float]:
     return {"fuse_200x200_3cams_640x360_ms": median(timed(once, repeat))}
 
 
-def _start_system(no_sim: bool) -> tuple[subprocess.Popen[bytes], str, str]:
-    api, router = _free_port(), f"tcp/127.0.0.1:{_free_port()}"
-    argv = [sys.executable, "-m", "tta.cli", "up", "--api", f"127.0.0.1:{api}", "--router", router,
-            "--state-dir", f"/tmp/tta-bench-{os.getpid()}"]
-    proc = subprocess.Popen(argv + (["--no-sim"] if no_sim else []), stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, env={**os.environ, "TTA_API_TOKEN": "bench"})
-    return proc, f"http://127.0.0.1:{api}", router
-
-
 def _wait_map(api: str, timeout_s: float = 60.0) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -89,15 +70,14 @@ def _wait_map(api: str, timeout_s: float = 60.0) -> None:
 
 def bench_system(requests: int, concurrency: int, e2e_s: float) -> dict[str, float]:
     """REST latency under a bounded load, and cloud-to-fused-map latency with the simulator running."""
-    proc, api, router = _start_system(no_sim=False)
+    system = start_system()
     fig: dict[str, float] = {}
     try:
-        _wait_map(api)
-        fig.update(_e2e(router, e2e_s))
-        fig.update(_rest_load(api, requests, concurrency))
+        _wait_map(system.api)
+        fig.update(_e2e(system.router, e2e_s))
+        fig.update(_rest_load(system.api, requests, concurrency))
     finally:
-        proc.send_signal(signal.SIGTERM)
-        proc.wait(timeout=20)
+        system.stop()
     return fig
 
 

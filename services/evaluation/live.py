@@ -3,11 +3,6 @@
 
 from __future__ import annotations
 
-import os
-import signal
-import subprocess
-import sys
-import tempfile
 import threading
 import time
 
@@ -24,14 +19,7 @@ from services.evaluation.metrics import Accuracy
 from services.evaluation.truth import truth_on
 from services.mapper.settings import MapperParams
 from services.sim.world import default_world
-
-
-def _free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+from tta.launch import start_system
 
 
 class Listener:
@@ -56,19 +44,13 @@ class Listener:
 
 def run_live(seed: int, duration_s: float, start_s_m: float, depth_inputs: bool) -> dict[str, object]:
     """One run of the running system; the summary of its maps sampled once a second."""
-    api, router = _free_port(), f"tcp/127.0.0.1:{_free_port()}"
-    env = {**os.environ, "TTA_API_TOKEN": "eval", "TTA_SIM__SEED": str(seed), "TTA_SIM__START_S_M": str(start_s_m),
-           "TTA_SIM__ODOM__DRIFT_XY_M_PER_SQRT_M": "0", "TTA_SIM__ODOM__DRIFT_YAW_DEG_PER_SQRT_M": "0",
-           "TTA_MAPPER__DEPTH_INPUTS": "true" if depth_inputs else "false"}
-    with tempfile.TemporaryDirectory() as state:
-        proc = subprocess.Popen([sys.executable, "-m", "tta.cli", "up", "--api", f"127.0.0.1:{api}", "--router",
-                                 router, "--state-dir", state], env=env, stdout=subprocess.DEVNULL,
-                                stderr=subprocess.DEVNULL)
-        try:
-            return _listen(router, seed, duration_s)
-        finally:
-            proc.send_signal(signal.SIGTERM)
-            proc.wait(timeout=30)
+    system = start_system({"TTA_SIM__SEED": str(seed), "TTA_SIM__START_S_M": str(start_s_m),
+                           "TTA_SIM__ODOM__DRIFT_XY_M_PER_SQRT_M": "0", "TTA_SIM__ODOM__DRIFT_YAW_DEG_PER_SQRT_M": "0",
+                           "TTA_MAPPER__DEPTH_INPUTS": "true" if depth_inputs else "false"})
+    try:
+        return _listen(system.router, seed, duration_s)
+    finally:
+        system.stop()
 
 
 def _listen(router: str, seed: int, duration_s: float) -> dict[str, object]:
