@@ -24,9 +24,9 @@ RUN --mount=type=bind,from=build,source=/wheels,target=/wheels \
 RUN useradd --system --uid 10001 --user-group --home-dir /var/lib/tta --shell /usr/sbin/nologin tta \
     && mkdir -p /var/lib/tta /etc/tta /opt/tta/models \
     && chown tta:tta /var/lib/tta
-# The built-in model; docker-compose.yml mounts ./models over this folder.
+# The shipped models (slots: docs/segmentation.md); docker-compose.yml mounts ./models over this folder.
 COPY models/ /opt/tta/models/
-ENV TTA_SEGMENTER__MODEL_PATH=/opt/tta/models/prototype.onnx
+ENV TTA_SEGMENTER__MODELS_DIR=/opt/tta/models
 USER tta
 WORKDIR /var/lib/tta
 ENTRYPOINT ["python", "-m"]

@@ -80,7 +80,7 @@ services:
     environment:
       <<: *tta-env
       TTA_HTTP__PORT: "8082"
-      TTA_SEGMENTER__MODEL_PATH: /opt/tta/models/prototype.onnx
+      TTA_SEGMENTER__MODELS_DIR: /opt/tta/models
     volumes:
       - ./config:/etc/tta:ro
       - ./models:/opt/tta/models:ro

@@ -8,9 +8,6 @@ from __future__ import annotations
 import json
 import math
 import sys
-import time
-from collections.abc import Callable
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -18,6 +15,7 @@ from numpy.typing import NDArray
 from common.elevation import ElevationMap, ElevationParams
 from common.kernels.features import compute_features
 from common.kernels.noise import lidar_variance
+from common.timing import median, timed
 from services.mapper.reference import PointwiseMap
 
 
@@ -34,21 +32,6 @@ def vlp16_scan(rng: np.random.Generator, origin_z: float = 0.8, azimuth_step_deg
     r = np.minimum(r, wall_m / np.cos(E)) + rng.normal(0.0, 0.03, E.shape)
     pts = np.stack([r * np.cos(E) * np.cos(A), r * np.cos(E) * np.sin(A), origin_z + r * np.sin(E)], axis=-1)
     return pts.reshape(-1, 3).astype(np.float32)
-
-
-def timed(fn: Callable[[], Any], repeat: int, warmup: int = 2) -> list[float]:
-    for _ in range(warmup):
-        fn()
-    out = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        out.append((time.perf_counter() - t0) * 1e3)
-    return out
-
-
-def median(xs: list[float]) -> float:
-    return float(np.median(xs))
 
 
 def bench_mapper(repeat: int = 30, big_points: int = 1_000_000) -> dict[str, float]:
@@ -112,8 +95,12 @@ def main(argv: list[str] | None = None) -> int:
         from tta import bench_fuser
 
         fig, targets = bench_fuser.run(quick), bench_fuser.TARGETS
+    elif what == "segmenter":
+        from services.segmenter import bench as bench_segmenter
+
+        fig, targets = bench_segmenter.run(quick), bench_segmenter.TARGETS
     else:
-        sys.stderr.write(f"unknown benchmark {what!r}; known: mapper, fuser\n")
+        sys.stderr.write(f"unknown benchmark {what!r}; known: mapper, fuser, segmenter\n")
         return 2
     sys.stdout.write(table(fig, targets) + "\n" + json.dumps({"bench": what, **fig}) + "\n")
     return 0

@@ -19,9 +19,9 @@ from common.geometry import R_BODY_OPTICAL, GridGeometry, rot_y, rot_z, translat
 from common.kernels.features import compute_features
 from common.messages import GridMap, SemanticImage, decode
 from common.settings import Tunables, ZenohSettings
+from common.timing import median, timed
 from common.transport import open_session
 from services.fuser.service import Evidence, score_layers
-from tta.bench import median, timed
 from tta.launch import start_system
 
 

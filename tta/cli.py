@@ -117,11 +117,13 @@ def parser() -> argparse.ArgumentParser:
     r.set_defaults(fn=cmd_router)
     sub.add_parser("sim", help="run only the simulated vehicle (see tta sim --help)")
     b = sub.add_parser("bench", help="speed benchmarks on this machine (JSON + table)")
-    b.add_argument("what", choices=["mapper", "fuser"])
+    b.add_argument("what", choices=["mapper", "fuser", "segmenter"])
     b.add_argument("--quick", action="store_true", help="smoke run: few repeats, 100k-point cloud")
     b.set_defaults(fn=cmd_bench)
     sub.add_parser("eval", help="accuracy against the simulator's ground truth (see tta eval --help)")
     sub.add_parser("map", help="offline: map recorded point clouds (tta map FILE... -o OUT; see tta map --help)")
+    sub.add_parser("segment", help="offline: segment images to colour-coded PNGs (tta segment IMAGE... -o OUTDIR)")
+    sub.add_parser("train-segmenter", help="train a segmentation network and export ONNX (needs the train extra)")
     return p
 
 
@@ -141,6 +143,10 @@ def main(argv: list[str] | None = None) -> int:
         from services.sim.__main__ import main as sim_main
 
         return int(sim_main(args[1:]))
+    if args[:1] in (["train-segmenter"], ["segment"]):  # own parsers; train-segmenter needs the `train` extra
+        from services.segmenter import offline
+
+        return int(offline.main(args))
     a = parser().parse_args(args)
     return int(a.fn(a))
 

@@ -6,8 +6,10 @@ The contract a model file must meet, checked when it is loaded:
 - exactly one output, float32, 4-D ``(1, 13, h, w)``: per-class probabilities or logits in class-id
   order (:data:`common.classes.NAMES`); if the model's metadata has ``tta.classes`` it must match.
 
-The wrapper turns a uint8 RGB image into that input (resize to a fixed input size if the model has
-one, ``/255``, optional per-channel mean/std) and the output into class ids and a confidence in (0, 1].
+The wrapper turns a uint8 RGB image into that input (resize to the configured input size, else to
+the model's fixed size if it has one, ``/255``, optional per-channel mean/std) and the output into
+class ids and a confidence in (0, 1]. A model whose channels are in another class order declares it
+(``classes``, names of :data:`common.classes.NAMES`); its output is re-ordered to class-id order.
 """
 
 from __future__ import annotations
@@ -56,8 +58,13 @@ class SegmentationModel:
     :param intra_op_num_threads: onnxruntime threads for one inference (>= 1).
     :param mean, std: per-channel RGB normalisation applied after ``/255`` (``(x/255 - mean) / std``);
         ``None`` means none.
+    :param input_size: (H, W) frames are resized to before inference [px]; ``None``: the model's fixed
+        size, or the frame's own size for a dynamic model. Must equal a fixed model size.
+    :param classes: the class name of each output channel, a permutation of ``NAMES`` (default ``NAMES``).
+    :param spinning: let onnxruntime's threads busy-wait between ops; turn off when several sessions
+        share the cores (an ensemble), where spinning makes them slow each other down.
     :raises ModelError: missing or unloadable file, or an interface other than the contract above.
-    :raises ConfigError: bad thread count or mean/std.
+    :raises ConfigError: bad thread count, mean/std, input size or class order.
     """
 
     def __init__(
@@ -67,11 +74,22 @@ class SegmentationModel:
         intra_op_num_threads: int = 2,
         mean: Sequence[float] | None = None,
         std: Sequence[float] | None = None,
+        input_size: tuple[int, int] | None = None,
+        classes: Sequence[str] | None = None,
+        spinning: bool = True,
     ) -> None:
         self.path = Path(path)
         if intra_op_num_threads < 1:
             raise ConfigError(f"intra_op_num_threads must be >= 1 (got {intra_op_num_threads})")
+        if input_size is not None and min(input_size) < MIN_SIDE_PX:
+            raise ConfigError(f"input_size must be at least {MIN_SIDE_PX} px a side (got {input_size})")
         self.intra_op_num_threads = intra_op_num_threads
+        self.spinning = spinning
+        self.classes = tuple(NAMES if classes is None else classes)
+        if sorted(self.classes) != sorted(NAMES):
+            raise ConfigError(f"classes must name each of the {N_CLASSES} classes once ({', '.join(NAMES)}); "
+                              f"got {list(self.classes)}")
+        self._order = None if self.classes == NAMES else np.array([self.classes.index(n) for n in NAMES])
         self._mean = _channel_vector("mean", mean, 0.0)
         self._std = _channel_vector("std", std, 1.0)
         if np.any(self._std <= 0):
@@ -80,7 +98,10 @@ class SegmentationModel:
         self._offset = None if mean is None else (-self._mean / self._std).reshape(1, 3, 1, 1)
         self._session = self._open()
         self._input, self._output = self._check_interface()
-        self.input_size = self._fixed_size()
+        fixed = self._fixed_size()
+        if input_size is not None and fixed is not None and tuple(input_size) != fixed:
+            raise self._error(f"input size {tuple(input_size)} (configured)", f"a fixed input of {fixed}")
+        self.input_size = tuple(input_size) if input_size is not None else fixed
         self.metadata: dict[str, str] = dict(self._session.get_modelmeta().custom_metadata_map)
         self._check_metadata()
         self._warm_up()
@@ -99,14 +120,21 @@ class SegmentationModel:
         :raises ModelError: the model produced an output of the wrong shape.
         """
         t0 = time.perf_counter()
+        classes, confidence = decide(self.scores(rgb))
+        return Prediction(*fit(classes, confidence, rgb.shape[:2]), (time.perf_counter() - t0) * 1e3)
+
+    def scores(self, rgb: NDArray[np.uint8]) -> NDArray[np.float32]:
+        """The model's raw output (13, h, w) in class-id order, at the model's output size.
+
+        :raises InvalidInput: as :meth:`predict`.
+        """
         _check_image(rgb)
-        h, w = rgb.shape[:2]
-        scores = self._run(self._prepare(rgb))
-        classes, confidence = _decide(scores)
-        if classes.shape != (h, w):
-            classes = cv2.resize(classes, (w, h), interpolation=cv2.INTER_NEAREST)
-            confidence = cv2.resize(confidence, (w, h), interpolation=cv2.INTER_NEAREST)
-        return Prediction(classes, confidence, (time.perf_counter() - t0) * 1e3)
+        out = self._run(self._prepare(rgb))
+        return out if self._order is None else out[self._order]
+
+    def probabilities(self, rgb: NDArray[np.uint8]) -> NDArray[np.float32]:
+        """Class probabilities (13, h, w) in class-id order (softmax applied when the model gives logits)."""
+        return to_probabilities(self.scores(rgb))
 
     def _open(self) -> ort.InferenceSession:
         if not self.path.is_file():
@@ -116,6 +144,8 @@ class SegmentationModel:
         opts.intra_op_num_threads = self.intra_op_num_threads
         opts.inter_op_num_threads = 1
         opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        if not self.spinning:
+            opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
         try:
             return ort.InferenceSession(str(self.path), sess_options=opts, providers=["CPUExecutionProvider"])
         # onnxruntime raises several unrelated pybind exception types for unreadable models.
@@ -145,8 +175,8 @@ class SegmentationModel:
 
     def _check_metadata(self) -> None:
         declared = self.metadata.get("tta.classes")
-        if declared is not None and declared.split(",") != list(NAMES):
-            raise self._error(f"tta.classes {','.join(NAMES)}", f"tta.classes {declared}")
+        if declared is not None and declared.split(",") != list(self.classes):
+            raise self._error(f"tta.classes {','.join(self.classes)}", f"tta.classes {declared}")
 
     def _warm_up(self) -> None:
         # One run at load: the first inference allocates, and a symbolic channel count is checked here.
@@ -203,13 +233,35 @@ def _check_image(rgb: object) -> None:
                            kind="size")
 
 
-def _decide(scores: NDArray[np.float32]) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
+def is_probabilities(scores: NDArray[np.float32]) -> bool:
+    """Whether (13, h, w) scores are already probabilities (non-negative, summing to 1 per pixel)."""
+    sums = np.sum(scores, axis=0)
+    return bool(scores.min() >= -PROB_SUM_TOL and float(np.max(np.abs(sums - 1.0))) <= PROB_SUM_TOL)
+
+
+def to_probabilities(scores: NDArray[np.float32]) -> NDArray[np.float32]:
+    """(13, h, w) probabilities or logits -> probabilities (a softmax over the channels for logits)."""
+    if is_probabilities(scores):
+        return scores
+    e = np.exp(scores - np.max(scores, axis=0, keepdims=True))
+    return (e / np.sum(e, axis=0, keepdims=True)).astype(np.float32)
+
+
+def fit(classes: NDArray[np.uint8], confidence: NDArray[np.float32],
+        size: tuple[int, ...]) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
+    """Ids and confidence resized (nearest) to ``size`` (H, W) when the model worked at another size."""
+    h, w = size[:2]
+    if classes.shape == (h, w):
+        return classes, confidence
+    return (cv2.resize(classes, (w, h), interpolation=cv2.INTER_NEAREST),
+            cv2.resize(confidence, (w, h), interpolation=cv2.INTER_NEAREST))
+
+
+def decide(scores: NDArray[np.float32]) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
     """(13, h, w) probabilities or logits -> ids (h, w) uint8 and the winner's probability (h, w)."""
     classes = np.argmax(scores, axis=0).astype(np.uint8)
     top = np.max(scores, axis=0)
-    sums = np.sum(scores, axis=0)
-    is_probs = scores.min() >= -PROB_SUM_TOL and float(np.max(np.abs(sums - 1.0))) <= PROB_SUM_TOL
-    if is_probs:
+    if is_probabilities(scores):
         confidence = top
     else:  # logits: softmax probability of the winner, 1 / sum_k exp(l_k - l_max)
         confidence = 1.0 / np.sum(np.exp(scores - top[None]), axis=0)

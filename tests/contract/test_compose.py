@@ -145,9 +145,12 @@ def test_config_and_models_are_mounted_read_only(normalised: dict[str, Any]) -> 
     seg = services["segmenter"]
     models = {v["target"]: v for v in seg["volumes"]}["/opt/tta/models"]
     assert models["source"] == str(ROOT / "models") and models["read_only"]
-    model_path = Path(seg["environment"]["TTA_SEGMENTER__MODEL_PATH"])
-    assert model_path.parent == Path("/opt/tta/models")
-    assert (ROOT / "models" / model_path.name).is_file()
+    assert seg["environment"]["TTA_SEGMENTER__MODELS_DIR"] == "/opt/tta/models"
+    from services.segmenter.settings import SegmenterParams
+
+    slots = SegmenterParams(models_dir=ROOT / "models").resolved_slots()
+    paths = [m.path for slot in slots.values() if slot is not None for m in slot.models]
+    assert paths and all(Path(p).is_file() for p in paths)  # every shipped slot's model is in ./models
 
 
 def test_router_config_is_a_router_on_7447_without_multicast(normalised: dict[str, Any]) -> None:

@@ -1,0 +1,112 @@
+"""The loaded model slots: every model opened and checked once at start, degraded fallback, ensembles.
+
+A slot whose model files do not all load is unavailable; its problems (file and what was expected)
+are kept for health. A tier without a usable slot falls back to the nearest tier that has one, the
+faster on a tie (``moderate`` missing: ``sparse``). A slot with several models runs them one after the
+other (onnxruntime spinning off, so the sessions do not slow each other) and averages their class
+probabilities.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from common.errors import ConfigError, ModelError, TerrainError
+from services.segmenter.model import SegmentationModel, decide, fit, to_probabilities
+from services.segmenter.settings import TIERS, ModelSpec, SlotSpec, Tier
+
+_Key = tuple[str, tuple[int, int] | None, object, object, tuple[str, ...], bool]
+
+
+@dataclass(frozen=True, slots=True)
+class SlotResult:
+    """One segmented frame: ids (H, W) uint8, confidence (H, W) float32, the tier and models that ran, [ms]."""
+
+    classes: NDArray[np.uint8]
+    confidence: NDArray[np.float32]
+    tier: Tier
+    models: tuple[str, ...]
+    latency_ms: float
+
+
+@dataclass
+class SlotSet:
+    """The usable slots by tier, and the problems found while loading the others."""
+
+    slots: dict[Tier, tuple[SegmentationModel, ...]]
+    problems: list[str] = field(default_factory=list)
+
+    @classmethod
+    def load(cls, specs: dict[Tier, SlotSpec | None], threads: int = 2) -> SlotSet:
+        """Open every model of every slot once (a file shared by two slots is one session); never raises
+        for a bad model: the slot is left out and the reason is in ``problems``."""
+        cache: dict[_Key, SegmentationModel | TerrainError] = {}
+        slots: dict[Tier, tuple[SegmentationModel, ...]] = {}
+        problems: list[str] = []
+        spinning = sum(len(s.models) for s in specs.values() if s is not None) <= 1
+        for tier in TIERS:
+            spec = specs.get(tier)
+            if spec is None:
+                problems.append(f"slot {tier}: no model configured")
+                continue
+            loaded = [_open(m, threads, spinning, cache) for m in spec.models]
+            errors = [str(x) for x in loaded if isinstance(x, TerrainError)]
+            if errors:
+                problems.append(f"slot {tier} unavailable: " + "; ".join(errors))
+            else:
+                slots[tier] = tuple(x for x in loaded if isinstance(x, SegmentationModel))
+        return cls(slots, problems)
+
+    def available(self) -> list[Tier]:
+        return [t for t in TIERS if t in self.slots]
+
+    def resolve(self, tier: Tier) -> Tier:
+        """``tier`` if its slot is usable, else the nearest usable one (the faster on a tie).
+
+        :raises ModelError: no slot is usable at all.
+        """
+        if tier in self.slots:
+            return tier
+        if not self.slots:
+            raise ModelError("(all slots)", "no usable model: " + "; ".join(self.problems))
+        rank = TIERS.index(tier)
+        return min(self.slots, key=lambda t: (abs(TIERS.index(t) - rank), TIERS.index(t)))
+
+    def names(self, tier: Tier) -> tuple[str, ...]:
+        return tuple(m.name for m in self.slots[self.resolve(tier)])
+
+    def predict(self, tier: Tier, rgb: NDArray[np.uint8]) -> SlotResult:
+        """Segment ``rgb`` (H, W, 3) uint8 with the slot of ``tier`` (or its fallback).
+
+        :raises InvalidInput: a bad image (see :meth:`SegmentationModel.predict`).
+        :raises ModelError: no usable slot, or a model's output is malformed.
+        """
+        t0 = time.perf_counter()
+        used = self.resolve(tier)
+        models = self.slots[used]
+        if len(models) == 1:
+            classes, confidence = decide(models[0].scores(rgb))
+        else:
+            probs = [to_probabilities(m.scores(rgb)) for m in models]
+            shapes = {p.shape for p in probs}
+            if len(shapes) != 1:
+                raise ModelError("+".join(m.name for m in models), f"ensemble outputs differ in size: {shapes}")
+            classes, confidence = decide(np.mean(probs, axis=0, dtype=np.float32))
+        classes, confidence = fit(classes, confidence, rgb.shape)
+        return SlotResult(classes, confidence, used, tuple(m.name for m in models), (time.perf_counter() - t0) * 1e3)
+
+
+def _open(spec: ModelSpec, threads: int, spinning: bool,
+          cache: dict[_Key, SegmentationModel | TerrainError]) -> SegmentationModel | TerrainError:
+    key: _Key = (str(spec.path), spec.input_size, spec.mean, spec.std, spec.classes, spinning)
+    if key not in cache:
+        try:
+            cache[key] = SegmentationModel(spec.path, intra_op_num_threads=threads, mean=spec.mean, std=spec.std,
+                                           input_size=spec.input_size, classes=spec.classes, spinning=spinning)
+        except (ModelError, ConfigError) as e:
+            cache[key] = e if isinstance(e, ModelError) else ModelError(str(spec.path), str(e))
+    return cache[key]

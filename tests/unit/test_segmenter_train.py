@@ -1,0 +1,72 @@
+"""Training side (torch, the `train` extra; skipped without torch): torch -> ONNX -> onnxruntime gives the
+same classes, int8 QDQ stays close, and `tta train-segmenter` runs end to end on a tiny data set."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from common.classes import N_CLASSES, NAMES
+from services.segmenter.data import MEAN, STD, normalise
+from services.segmenter.model import SegmentationModel
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("onnx")
+
+from services.segmenter.export import export_onnx, quantize_int8  # noqa: E402
+from services.segmenter.nets import ARCHS, build  # noqa: E402
+
+
+def image(h: int, w: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    base = rng.integers(0, 256, (h // 8 + 1, w // 8 + 1, 3), dtype=np.uint8)
+    return np.ascontiguousarray(base.repeat(8, 0).repeat(8, 1)[:h, :w])  # blocky, so classes are not all ties
+
+
+def torch_classes(net: torch.nn.Module, rgb: np.ndarray) -> np.ndarray:
+    with torch.no_grad():
+        out = net(torch.from_numpy(normalise(rgb))[None])
+    return out.argmax(1)[0].numpy().astype(np.uint8)
+
+
+@pytest.mark.parametrize("arch", sorted(ARCHS))
+def test_torch_onnx_onnxruntime_round_trip_gives_the_same_classes(arch: str, tmp_path: Path) -> None:
+    torch.manual_seed(0)
+    net = build(arch, N_CLASSES).eval()
+    f = export_onnx(net, tmp_path / f"{arch}.onnx", (64, 96), {"tta.classes": ",".join(NAMES)})
+    rgb = image(64, 96)
+    m = SegmentationModel(f, mean=MEAN, std=STD)
+    pred = m.predict(rgb)
+    agree = float(np.mean(pred.classes == torch_classes(net, rgb)))
+    assert agree > 0.999, agree
+    # Dynamic H and W: another size runs without re-export (multiples of 8).
+    other = image(48, 80, seed=1)
+    assert float(np.mean(m.predict(other).classes == torch_classes(net, other))) > 0.999
+
+
+def test_int8_qdq_model_loads_and_mostly_agrees(tmp_path: Path) -> None:
+    torch.manual_seed(0)
+    net = build("denseaspp_mbv2", N_CLASSES).eval()
+    f = export_onnx(net, tmp_path / "fp32.onnx", (64, 96), {})
+    q = quantize_int8(f, tmp_path / "int8.onnx", [image(64, 96, s) for s in range(4)], (64, 96), {"tta.arch": "x"})
+    m = SegmentationModel(q, mean=MEAN, std=STD)
+    assert m.metadata["tta.quantization"].startswith("int8")
+    fp32 = SegmentationModel(f, mean=MEAN, std=STD).predict(image(64, 96, 9)).classes
+    assert float(np.mean(m.predict(image(64, 96, 9)).classes == fp32)) > 0.5  # random weights: loose bound
+
+
+def test_train_segmenter_command_end_to_end(tmp_path: Path) -> None:
+    from services.segmenter import offline
+    from services.sim.dataset import write_dataset
+
+    write_dataset(tmp_path / "ds", 10, seed=3)
+    out = tmp_path / "m.onnx"
+    rc = offline.main(["train-segmenter", "--data", str(tmp_path / "ds"), "--arch", "erfnet", "-o", str(out),
+                       "--epochs", "1", "--size", "64x80", "--batch", "2", "--val-limit", "1",
+                       "--export-size", "64x96"])
+    assert rc == 0 and out.is_file()
+    m = SegmentationModel(out, mean=MEAN, std=STD, input_size=(64, 96))
+    assert m.metadata["tta.arch"] == "erfnet" and m.metadata["tta.classes"] == ",".join(NAMES)
+    assert m.predict(image(120, 160)).classes.shape == (120, 160)
