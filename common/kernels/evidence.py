@@ -20,10 +20,15 @@ def accumulate(evidence: F32, class_id: F32, confidence: F32, factor: float) -> 
     added to its class. ``class_id`` / ``confidence`` (nx, ny) are NaN where the frame saw nothing.
     """
     out = evidence * np.float32(factor)
-    seen = np.isfinite(class_id)
-    ix, iy = np.nonzero(seen)
-    np.add.at(out, (ix, iy, class_id[seen].astype(np.int64)), np.nan_to_num(confidence[seen], nan=1.0))
+    accumulate_inplace(out, class_id, confidence)
     return out
+
+
+def accumulate_inplace(evidence: F32, class_id: F32, confidence: F32) -> None:
+    """Add each labelled cell's confidence to its class in ``evidence`` (nx, ny, 13), in place."""
+    seen = np.flatnonzero(np.isfinite(class_id).ravel())  # each cell once: plain indexing adds safely
+    flat = evidence.reshape(-1, evidence.shape[-1])
+    flat[seen, class_id.ravel()[seen].astype(np.int64)] += np.nan_to_num(confidence.ravel()[seen], nan=1.0)
 
 
 def summarize(evidence: F32, min_total: float = 1e-3) -> tuple[F32, F32]:
@@ -32,9 +37,9 @@ def summarize(evidence: F32, min_total: float = 1e-3) -> tuple[F32, F32]:
     NaN where the total evidence is below ``min_total`` (nothing seen, or all decayed).
     """
     total = evidence.sum(axis=2)
-    best = evidence.argmax(axis=2).astype(np.float32)
+    best = evidence.argmax(axis=2)
     with np.errstate(invalid="ignore", divide="ignore"):
-        share = np.take_along_axis(evidence, best.astype(np.int64)[..., None], axis=2)[..., 0] / total
+        share = np.take_along_axis(evidence, best[..., None], axis=2)[..., 0] / total
     known = total >= min_total
     return np.where(known, best, np.nan).astype(np.float32), np.where(known, share, np.nan).astype(np.float32)
 

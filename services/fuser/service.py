@@ -14,10 +14,10 @@ import zenoh
 from common import keys
 from common import layers as L
 from common.errors import TerrainError
-from common.geometry import GridGeometry, shifted
+from common.geometry import GridGeometry, check_rigid, shifted
 from common.gridmap import geometry_of
 from common.kernels import evidence
-from common.kernels.semantic import label, surface
+from common.kernels.semantic import block_top, blocks_of, label, surface, to_cells
 from common.kernels.traversability import appearance_score, fuse, geometric_score
 from common.messages import Config, GridMap, Health, SemanticImage, decode, encode
 from common.settings import AppearanceSettings, Tunables
@@ -36,14 +36,6 @@ class Seen:
 
     msg: Any
     t_recv: float
-
-
-def label_frames(elev: GridMap, semantics: list[SemanticImage]) -> list[tuple[np.ndarray, np.ndarray]]:
-    """(class_id, confidence) per cell for each semantic image (NaN where that camera saw nothing)."""
-    if not semantics:
-        return []
-    surf = surface(elev.layers[L.ELEVATION], geometry_of(elev))
-    return [tuple(label(surf, s.classes, s.confidence, s.K, s.dist, s.T_odom_camera)) for s in semantics]
 
 
 def score_layers(elev: GridMap, class_id: np.ndarray, class_conf: np.ndarray, t: Tunables,
@@ -83,16 +75,28 @@ class Evidence:
 
     def update(self, elev: GridMap, semantics: list[SemanticImage], a: AppearanceSettings,
                now_s: float) -> tuple[np.ndarray, np.ndarray]:
-        """Decay, add the frames not added before, and return (class_id, class_confidence)."""
-        self.align(geometry_of(elev))
+        """Decay, add the frames not added before, and return (class_id, class_confidence) per cell.
+
+        Evidence lives on 2 x 2 blocks of the map (0.1 m at 0.05 m cells): a class needs no finer
+        grid, and projecting a quarter of the cells keeps fusion fast. Cells of unknown elevation get none.
+        """
+        b = blocks_of(geometry_of(elev))
+        self.align(b.geom)
         factor = 1.0 if self.t_s is None else evidence.decay_factor(now_s - self.t_s, a.half_life_s)
         self.t_s = now_s
         new = [s for s in semantics if self.seen_stamps.get(s.camera) != s.stamp_ns]
-        self.values = self.values * np.float32(factor)
-        for (cid, conf), s in zip(label_frames(elev, new), new, strict=True):
-            self.values = evidence.accumulate(self.values, cid, conf, 1.0)
-            self.seen_stamps[s.camera] = s.stamp_ns
-        return evidence.summarize(self.values, a.min_evidence)
+        self.values *= np.float32(factor)
+        if new:
+            surf = surface(block_top(elev.layers[L.ELEVATION], b), b.geom)
+            for s in new:
+                cid, conf = label(surf, s.classes, s.confidence, s.K, s.dist, s.T_odom_camera)
+                evidence.accumulate_inplace(self.values, cid, conf)
+                self.seen_stamps[s.camera] = s.stamp_ns
+        cid, conf = (to_cells(layer, b, elev.shape) for layer in evidence.summarize(self.values, a.min_evidence))
+        unknown = np.isnan(elev.layers[L.ELEVATION])
+        cid[unknown] = np.nan
+        conf[unknown] = np.nan
+        return cid, conf
 
 
 class Fuser(Service):
@@ -155,6 +159,7 @@ class Fuser(Service):
             self.counters.inc("received")
             try:
                 s = decode(item.payload, SemanticImage)
+                check_rigid(s.T_odom_camera, "T_odom_camera")
             except TerrainError as e:
                 self.reject(item.key, e)
                 continue
