@@ -70,3 +70,20 @@ def test_train_segmenter_command_end_to_end(tmp_path: Path) -> None:
     m = SegmentationModel(out, mean=MEAN, std=STD, input_size=(64, 96))
     assert m.metadata["tta.arch"] == "erfnet" and m.metadata["tta.classes"] == ",".join(NAMES)
     assert m.predict(image(120, 160)).classes.shape == (120, 160)
+
+
+def test_class_weights_are_inverse_sqrt_frequency_mean_one_capped_and_ignore_unknown() -> None:
+    from common.classes import UNKNOWN
+    from services.segmenter.train import class_weights
+
+    a = np.zeros((10, 100), np.uint8)  # 900 px class 0, 100 px class 1
+    a[9] = 1
+    b = np.full((5, 5), UNKNOWN, np.uint8)  # unknown pixels do not count
+    w = class_weights([a, b])
+    assert w.dtype == np.float32 and w.shape == (N_CLASSES,)
+    raw = np.array([1 / np.sqrt(0.9), 1 / np.sqrt(0.1)])
+    np.testing.assert_allclose(w[:2], raw / raw.mean(), rtol=1e-6)  # mean 1 over the classes present
+    assert np.all(w[2:] == 0)  # absent classes get no weight
+    c = np.append(np.repeat(np.arange(12, dtype=np.uint8), 100_000), np.uint8(12))  # class 12: one pixel
+    wc = class_weights([c])
+    assert wc[12] == pytest.approx(10.0) and np.all(wc[:12] < 1)  # ~12.5 before the cap of 10
