@@ -5,6 +5,7 @@ Prints a table and a JSON line of named figures (milliseconds unless the name sa
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -16,7 +17,10 @@ import numpy as np
 from common import keys
 from common import layers as L
 from common.geometry import R_BODY_OPTICAL, GridGeometry, rot_y, rot_z, translation
+from common.gridmap import geometry_of
+from common.kernels import evidence
 from common.kernels.features import compute_features
+from common.kernels.semantic import label_cells
 from common.messages import GridMap, SemanticImage, decode
 from common.settings import Tunables, ZenohSettings
 from common.timing import median, timed
@@ -46,14 +50,30 @@ def bench_kernel(repeat: int) -> dict[str, float]:
     rng = np.random.default_rng(0)
     elev, t = _elevation(rng), Tunables()
     ev = Evidence()
-    frames = iter([[_semantic(c, y, k, rng) for c, y in (("front", 0), ("right", -90), ("rear", 180))]
-                   for k in range(repeat + 2)])
+    pool = [[_semantic(c, y, 0, rng) for c, y in (("front", 0), ("right", -90), ("rear", 180))] for _ in range(4)]
+    stamp = iter(range(1, 1 << 62))
 
     def once() -> None:
-        cid, conf = ev.update(elev, next(frames), t.appearance, time.monotonic())
+        k = next(stamp)  # new stamps: every image is new to the evidence, as after a camera round
+        frames = [dataclasses.replace(s, stamp_ns=k) for s in pool[k % len(pool)]]
+        cid, conf = ev.update(elev, frames, t.appearance, time.monotonic())
         score_layers(elev, cid, conf, t, cameras_fresh=True)
 
-    return {"fuse_200x200_3cams_640x360_ms": median(timed(once, repeat))}
+    geom, values = geometry_of(elev), evidence.empty(elev.shape)
+
+    def reference() -> None:
+        """The same update without the block grid: every 5 cm cell projected and summarised."""
+        nonlocal values
+        values *= np.float32(0.9)
+        for s in pool[0]:
+            lab = label_cells(elev.layers[L.ELEVATION], geom, s.classes, s.confidence, s.K, s.dist, s.T_odom_camera)
+            values = evidence.accumulate(values, lab.class_id, lab.confidence, 1.0)
+        cid, conf = evidence.summarize(values)
+        score_layers(elev, cid, conf, t, cameras_fresh=True)
+
+    fast = median(timed(once, repeat, warmup=10))
+    ref = median(timed(reference, max(3, repeat // 4), warmup=2))
+    return {"fuse_200x200_3cams_640x360_ms": fast, "fuse_reference_per_cell_ms": ref, "fuse_speedup_x": ref / fast}
 
 
 def _wait_map(api: str, timeout_s: float = 60.0) -> None:
@@ -134,6 +154,6 @@ TARGETS = {"fuse_200x200_3cams_640x360_ms": 5.0, "e2e_cloud_to_fused_p50_ms": 30
 
 
 def run(quick: bool = False) -> dict[str, float]:
-    fig = bench_kernel(3 if quick else 30)
+    fig = bench_kernel(3 if quick else 200)
     fig.update(bench_system(200 if quick else 2000, 4, 3.0 if quick else 20.0))
     return fig

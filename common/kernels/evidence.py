@@ -1,13 +1,26 @@
-"""Per-cell class evidence: decaying per-class sums of confidence, accumulated over camera frames."""
+"""Per-cell class evidence: decaying per-class sums of confidence, accumulated over camera frames.
+
+Evidence is class-major, ``(13, nx, ny)`` float32: one plane per class, so that per-cell totals and the
+winning class are a few whole-plane operations rather than 13-element reductions per cell.
+"""
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
-from common.classes import N_CLASSES
+from common.classes import N_CLASSES, UNKNOWN
 
 F32 = NDArray[np.float32]
+
+
+class Summary(NamedTuple):
+    """The winning class per cell (uint8, ``UNKNOWN`` = 255 where too little evidence) and its share."""
+
+    class_id: NDArray[np.uint8]
+    confidence: F32
 
 
 def decay_factor(dt_s: float, half_life_s: float) -> float:
@@ -15,35 +28,63 @@ def decay_factor(dt_s: float, half_life_s: float) -> float:
     return float(0.5 ** (max(dt_s, 0.0) / half_life_s))
 
 
+def empty(shape: tuple[int, int]) -> F32:
+    """No evidence for a grid of ``shape``: zeros of shape ``(13, *shape)``."""
+    return np.zeros((N_CLASSES, *shape), np.float32)
+
+
+def add(evidence: F32, cells: NDArray[np.intp], class_id: NDArray[np.uint8], confidence: F32) -> None:
+    """Add ``confidence[i]`` to class ``class_id[i]`` of flat cell ``cells[i]``, in place.
+
+    Each cell may appear at most once (one frame labels a cell once): plain indexing then adds safely.
+    """
+    planes = evidence.reshape(N_CLASSES, -1)
+    planes[class_id.astype(np.intp), cells] += confidence
+
+
 def accumulate(evidence: F32, class_id: F32, confidence: F32, factor: float) -> F32:
-    """New evidence (nx, ny, 13): the old decayed by ``factor``, plus each labelled cell's confidence
-    added to its class. ``class_id`` / ``confidence`` (nx, ny) are NaN where the frame saw nothing.
+    """New evidence: the old decayed by ``factor``, plus each labelled cell's confidence added to its
+    class. ``class_id`` / ``confidence`` (nx, ny) are NaN where the frame saw nothing (NaN confidence = 1).
     """
     out = evidence * np.float32(factor)
-    accumulate_inplace(out, class_id, confidence)
+    seen = np.flatnonzero(np.isfinite(class_id).ravel())
+    add(out, seen, class_id.ravel()[seen].astype(np.uint8), np.nan_to_num(confidence.ravel()[seen], nan=1.0))
     return out
 
 
-def accumulate_inplace(evidence: F32, class_id: F32, confidence: F32) -> None:
-    """Add each labelled cell's confidence to its class in ``evidence`` (nx, ny, 13), in place."""
-    seen = np.flatnonzero(np.isfinite(class_id).ravel())  # each cell once: plain indexing adds safely
-    flat = evidence.reshape(-1, evidence.shape[-1])
-    flat[seen, class_id.ravel()[seen].astype(np.int64)] += np.nan_to_num(confidence.ravel()[seen], nan=1.0)
+def totals(evidence: F32) -> F32:
+    """Total evidence per cell (nx, ny)."""
+    total: F32 = evidence.sum(axis=0)
+    return total
 
 
-def summarize(evidence: F32, min_total: float = 1e-3) -> tuple[F32, F32]:
-    """(class_id, class_confidence) per cell: the class with most evidence and its share of the total.
+def summarize(evidence: F32, min_total: float = 1e-3) -> Summary:
+    """The class with most evidence per cell (ties go to the lower id) and its share of the total.
 
-    NaN where the total evidence is below ``min_total`` (nothing seen, or all decayed).
+    ``UNKNOWN`` / NaN where the total evidence is below ``min_total`` (nothing seen, or all decayed).
     """
-    total = evidence.sum(axis=2)
-    best = evidence.argmax(axis=2)
+    best, share = leaders(evidence)
+    return mask_weak(best, share, totals(evidence), min_total)
+
+
+def leaders(evidence: F32) -> tuple[NDArray[np.uint8], F32]:
+    """(winning class, its share of the cell's total) per cell, whatever the total; share is NaN at 0."""
+    top = evidence[0].copy()
+    best = np.zeros(top.shape, np.uint8)
+    for k in range(1, evidence.shape[0]):
+        gt = np.greater(evidence[k], top).view(np.uint8)  # strict: a tie keeps the lower id
+        best -= best * gt
+        best += gt * np.uint8(k)
+        np.maximum(top, evidence[k], out=top)
     with np.errstate(invalid="ignore", divide="ignore"):
-        share = np.take_along_axis(evidence, best[..., None], axis=2)[..., 0] / total
-    known = total >= min_total
-    return np.where(known, best, np.nan).astype(np.float32), np.where(known, share, np.nan).astype(np.float32)
+        share: F32 = top / totals(evidence)
+    return best, share
 
 
-def empty(shape: tuple[int, int]) -> F32:
-    """No evidence for a grid of ``shape``."""
-    return np.zeros((*shape, N_CLASSES), np.float32)
+def mask_weak(best: NDArray[np.uint8], share: F32, total: F32, min_total: float) -> Summary:
+    """``best`` / ``share`` with ``UNKNOWN`` / NaN where ``total < min_total``."""
+    weak = total < np.float32(min_total)
+    ids = np.maximum(best, weak.view(np.uint8) * np.uint8(UNKNOWN))
+    conf = share.copy()
+    conf[weak] = np.nan
+    return Summary(ids, conf)

@@ -78,7 +78,10 @@ def geometric_score(slope_deg: ArrayLike, step_m: ArrayLike, roughness_m: ArrayL
         # NaN compares False, so an unknown feature neither triggers nor blocks the veto.
         blocked = ((slope >= np.float32(s.slope_critical_deg)) | (step >= np.float32(s.step_critical_m))
                    | (rough >= np.float32(s.roughness_critical_m)))
-        t_g[blocked] = 0.0
+        # 0 where blocked, NaN elsewhere (0 / 0), and fmin(x, NaN) = x: a branch-free t_g[blocked] = 0.
+        with np.errstate(invalid="ignore"):
+            veto = np.float32(0.0) / blocked.astype(np.float32)
+        np.fmin(t_g, veto, out=t_g)
     return GeometricScores(t_slope, t_step, t_rough, t_g)
 
 
@@ -99,7 +102,7 @@ def appearance_score(class_id: ArrayLike, scores: Sequence[float]) -> Score:
     if ids.dtype == np.uint8:
         lut = np.full(256, np.nan, np.float32)
         lut[:N_CLASSES] = table
-        return np.asarray(lut[ids], np.float32)
+        return np.asarray(lut.take(ids), np.float32)
     if np.issubdtype(ids.dtype, np.integer):
         valid = (ids >= 0) & (ids < N_CLASSES)
     elif np.issubdtype(ids.dtype, np.floating):

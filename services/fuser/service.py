@@ -13,11 +13,12 @@ import zenoh
 
 from common import keys
 from common import layers as L
+from common.classes import N_CLASSES, UNKNOWN
 from common.errors import TerrainError
 from common.geometry import GridGeometry, check_rigid, shifted
 from common.gridmap import geometry_of
 from common.kernels import evidence
-from common.kernels.semantic import block_top, blocks_of, label, surface, to_cells
+from common.kernels.semantic import block_top, blocks_of, hits, surface, to_cells
 from common.kernels.traversability import appearance_score, fuse, geometric_score
 from common.messages import Config, GridMap, Health, SemanticImage, decode, encode
 from common.settings import AppearanceSettings, Tunables
@@ -38,9 +39,17 @@ class Seen:
     t_recv: float
 
 
+#: class_id layer value per uint8 class id: the id itself, NaN for UNKNOWN (255) and other non-classes.
+_ID_LAYER = np.full(256, np.nan, np.float32)
+_ID_LAYER[:N_CLASSES] = np.arange(N_CLASSES)
+
+
 def score_layers(elev: GridMap, class_id: np.ndarray, class_conf: np.ndarray, t: Tunables,
                  cameras_fresh: bool) -> dict[str, np.ndarray]:
-    """T_g from the features, T_a from the classes, T_f by the fusion mode (geometry alone without cameras)."""
+    """T_g from the features, T_a from the classes, T_f by the fusion mode (geometry alone without cameras).
+
+    ``class_id`` is uint8 per cell (``UNKNOWN`` = 255 where no class is known), ``class_conf`` float32.
+    """
     ly = elev.layers
     g = geometric_score(ly[L.SLOPE_DEG], ly[L.STEP_M], ly[L.ROUGHNESS_M], t.traversability)
     if cameras_fresh:
@@ -50,51 +59,68 @@ def score_layers(elev: GridMap, class_id: np.ndarray, class_conf: np.ndarray, t:
     f = t.fusion
     t_f = fuse(g.t_geometric, t_a, f.mode, f.w_geometric, f.w_appearance)
     return {L.T_SLOPE: g.t_slope, L.T_STEP: g.t_step, L.T_ROUGHNESS: g.t_roughness,
-            L.T_GEOMETRIC: g.t_geometric, L.CLASS_ID: class_id, L.CLASS_CONFIDENCE: class_conf,
+            L.T_GEOMETRIC: g.t_geometric, L.CLASS_ID: _ID_LAYER.take(class_id), L.CLASS_CONFIDENCE: class_conf,
             L.T_APPEARANCE: t_a, L.T_FUSED: t_f}
 
 
 class Evidence:
-    """Per-cell class evidence that follows the map as it moves and fades with a half-life."""
+    """Per-cell class evidence that follows the map as it moves and fades with a half-life.
+
+    Evidence lives on 2 x 2 blocks of the map (0.1 m at 0.05 m cells): a class needs no finer grid, and
+    projecting a quarter of the cells keeps fusion fast. A uniform decay changes neither the winning
+    class nor its share, so the per-block summary is recomputed only when frames were added or the map
+    moved; between those, only the totals fade (which matters against ``min_evidence``).
+    """
 
     def __init__(self) -> None:
         self.grid: GridGeometry | None = None
         self.values = evidence.empty((1, 1))
         self.t_s: float | None = None
         self.seen_stamps: dict[str, int] = {}
+        self._leaders: tuple[np.ndarray, np.ndarray] | None = None
+        self._total = np.zeros((1, 1), np.float32)
 
     def align(self, geom: GridGeometry) -> None:
-        """Follow the map: shift by whole cells, or start over on a different grid."""
+        """Follow the map: shift by whole blocks, or start over on a different grid."""
         if self.grid is not None and self.grid.shape == geom.shape and self.grid.resolution_m == geom.resolution_m:
             dx, dy = self.grid.shift_cells(geom)
             if (dx, dy) != (0, 0):
-                self.values = shifted(self.values, dx, dy, 0.0)
+                moved = shifted(self.values.transpose(1, 2, 0), dx, dy, 0.0)
+                self.values = np.ascontiguousarray(moved.transpose(2, 0, 1))
+                self._leaders = None
         else:
             self.values = evidence.empty(geom.shape)
+            self._leaders = None
         self.grid = geom
 
     def update(self, elev: GridMap, semantics: list[SemanticImage], a: AppearanceSettings,
                now_s: float) -> tuple[np.ndarray, np.ndarray]:
-        """Decay, add the frames not added before, and return (class_id, class_confidence) per cell.
+        """Decay, add the frames not added before, and return (class_id uint8, class_confidence) per cell.
 
-        Evidence lives on 2 x 2 blocks of the map (0.1 m at 0.05 m cells): a class needs no finer
-        grid, and projecting a quarter of the cells keeps fusion fast. Cells of unknown elevation get none.
+        Cells of unknown elevation, and cells with too little evidence, get ``UNKNOWN`` / NaN.
         """
         b = blocks_of(geometry_of(elev))
         self.align(b.geom)
-        factor = 1.0 if self.t_s is None else evidence.decay_factor(now_s - self.t_s, a.half_life_s)
+        factor = np.float32(1.0 if self.t_s is None else evidence.decay_factor(now_s - self.t_s, a.half_life_s))
         self.t_s = now_s
         new = [s for s in semantics if self.seen_stamps.get(s.camera) != s.stamp_ns]
-        self.values *= np.float32(factor)
+        self.values *= factor
         if new:
             surf = surface(block_top(elev.layers[L.ELEVATION], b), b.geom)
             for s in new:
-                cid, conf = label(surf, s.classes, s.confidence, s.K, s.dist, s.T_odom_camera)
-                evidence.accumulate_inplace(self.values, cid, conf)
+                evidence.add(self.values, *hits(surf, s.classes, s.confidence, s.K, s.dist, s.T_odom_camera))
                 self.seen_stamps[s.camera] = s.stamp_ns
-        cid, conf = (to_cells(layer, b, elev.shape) for layer in evidence.summarize(self.values, a.min_evidence))
+            self._leaders = None
+        if self._leaders is None:
+            self._leaders = evidence.leaders(self.values)
+            self._total = evidence.totals(self.values)
+        else:
+            self._total *= factor
+        summary = evidence.mask_weak(*self._leaders, self._total, a.min_evidence)
+        cid = to_cells(summary.class_id, b, elev.shape, UNKNOWN)
+        conf = to_cells(summary.confidence, b, elev.shape)
         unknown = np.isnan(elev.layers[L.ELEVATION])
-        cid[unknown] = np.nan
+        cid[unknown] = UNKNOWN
         conf[unknown] = np.nan
         return cid, conf
 

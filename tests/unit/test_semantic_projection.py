@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from common.classes import UNKNOWN
 from common.geometry import R_BODY_OPTICAL, GridGeometry, rot_y, translation
 from common.kernels.evidence import accumulate, decay_factor, empty, summarize
-from common.kernels.occlusion import visible_from
+from common.kernels.occlusion import running_max, visible_from
 from common.kernels.semantic import label_cells
 
 GEOM = GridGeometry.centered((2.0, 0.0), (4.0, 2.0), 0.1)
@@ -71,12 +72,12 @@ def test_evidence_accumulates_decays_and_picks_the_majority() -> None:
     ev = accumulate(ev, cid, conf, 1.0)
     ev = accumulate(ev, np.array([[2, np.nan], [1, 1]], np.float32), np.full((2, 2), 0.5, np.float32), 0.5)
     # cell [0, 0]: class 8 had 1.0, decayed to 0.5, then class 2 got 0.5: a tie goes to the lower id
-    assert ev[0, 0, 8] == pytest.approx(0.5) and ev[0, 0, 2] == pytest.approx(0.5)
-    assert ev[1, 0, 1] == pytest.approx(0.5 * 0.5 + 0.5)
+    assert ev[8, 0, 0] == pytest.approx(0.5) and ev[2, 0, 0] == pytest.approx(0.5)  # class-major
+    assert ev[1, 1, 0] == pytest.approx(0.5 * 0.5 + 0.5)
     cls, share = summarize(ev, min_total=1e-3)
     assert cls[1, 1] == 1 and share[1, 1] == pytest.approx(1.0)
     assert cls[0, 0] == 2 and share[0, 0] == pytest.approx(0.5)
-    assert np.isnan(cls[0, 1]) and np.isnan(share[0, 1])  # never seen
+    assert cls[0, 1] == UNKNOWN and np.isnan(share[0, 1])  # never seen
 
 
 def test_decay_half_life() -> None:
@@ -84,4 +85,25 @@ def test_decay_half_life() -> None:
     assert decay_factor(0.0, 2.0) == 1.0 and decay_factor(6.0, 2.0) == pytest.approx(0.125)
     ev = accumulate(empty((1, 1)), np.array([[3.0]], np.float32), np.array([[1.0]], np.float32), 1.0)
     faded = ev * decay_factor(20.0, 2.0)
-    assert np.isnan(summarize(faded, min_total=0.05)[0][0, 0])  # faded below the evidence floor
+    assert summarize(faded, min_total=0.05).class_id[0, 0] == UNKNOWN  # faded below the evidence floor
+
+
+def test_running_max_matches_numpy_accumulate() -> None:
+    rng = np.random.default_rng(3)
+    for rows in (1, 2, 3, 7, 64, 65):
+        t = rng.normal(size=(rows, 5)).astype(np.float32)
+        t[rng.random(t.shape) < 0.3] = -np.inf
+        assert np.array_equal(running_max(t), np.maximum.accumulate(t, axis=0))
+
+
+def test_summary_picks_the_largest_class_with_ties_to_the_lower_id() -> None:
+    rng = np.random.default_rng(4)
+    ev = rng.integers(0, 4, (13, 30, 20)).astype(np.float32)  # many ties
+    ev[:, 0, 0] = 0.0
+    cls, share = summarize(ev, min_total=1e-3)
+    ref = ev.argmax(axis=0)  # numpy's argmax also returns the first maximum
+    seen = ev.sum(axis=0) > 0
+    assert np.array_equal(cls[seen], ref[seen]) and cls[0, 0] == UNKNOWN
+    with np.errstate(invalid="ignore"):
+        expected = ev.max(axis=0) / ev.sum(axis=0)
+    assert np.allclose(share[seen], expected[seen])
