@@ -12,6 +12,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from common.classes import N_CLASSES, UNKNOWN
+from common.kernels.planes import argmax_planes
 
 F32 = NDArray[np.float32]
 
@@ -69,13 +70,7 @@ def summarize(evidence: F32, min_total: float = 1e-3) -> Summary:
 
 def leaders(evidence: F32) -> tuple[NDArray[np.uint8], F32]:
     """(winning class, its share of the cell's total) per cell, whatever the total; share is NaN at 0."""
-    top = evidence[0].copy()
-    best = np.zeros(top.shape, np.uint8)
-    for k in range(1, evidence.shape[0]):
-        gt = np.greater(evidence[k], top).view(np.uint8)  # strict: a tie keeps the lower id
-        best -= best * gt
-        best += gt * np.uint8(k)
-        np.maximum(top, evidence[k], out=top)
+    best, top = argmax_planes(evidence)
     with np.errstate(invalid="ignore", divide="ignore"):
         share: F32 = top / totals(evidence)
     return best, share

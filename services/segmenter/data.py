@@ -90,10 +90,15 @@ class Augment:
     """Random scale + crop to ``size`` (H, W), horizontal flip, colour jitter, blur and noise.
 
     Vertical flips are left out on purpose: sky above ground is part of what the classes mean.
+    With probability ``focus_p``, a crop of an image that shows one of the ``focus`` classes is placed
+    around a random pixel of them (rare, small classes such as person or mud otherwise fall outside
+    most crops).
     """
 
     size: tuple[int, int]
     scale: tuple[float, float] = (0.75, 1.25)
+    focus: tuple[int, ...] = ()
+    focus_p: float = 0.5
     flip_p: float = 0.5
     brightness: float = 0.25
     contrast: float = 0.25
@@ -130,6 +135,12 @@ class Augment:
             lab = cv2.copyMakeBorder(lab, 0, ph, 0, pw, cv2.BORDER_CONSTANT, value=UNKNOWN)
             h, w = lab.shape
         y, x = int(rng.integers(0, h - ch + 1)), int(rng.integers(0, w - cw + 1))
+        if self.focus and rng.random() < self.focus_p:
+            ys, xs = np.nonzero(np.isin(lab, self.focus))
+            if len(ys):  # a crop that holds a random focus pixel, anywhere inside it
+                k = int(rng.integers(len(ys)))
+                y = int(rng.integers(max(0, ys[k] - ch + 1), min(ys[k], h - ch) + 1))
+                x = int(rng.integers(max(0, xs[k] - cw + 1), min(xs[k], w - cw) + 1))
         return rgb[y:y + ch, x:x + cw], lab[y:y + ch, x:x + cw]
 
     def _colour(self, rgb: NDArray[np.uint8], rng: np.random.Generator) -> NDArray[np.uint8]:

@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 
 from common.classes import N_CLASSES, NAMES
 from common.errors import ConfigError, InvalidInput, ModelError
+from common.kernels.planes import argmax_planes
 
 log = logging.getLogger(__name__)
 
@@ -104,7 +105,8 @@ class SegmentationModel:
         self.input_size = tuple(input_size) if input_size is not None else fixed
         self.metadata: dict[str, str] = dict(self._session.get_modelmeta().custom_metadata_map)
         self._check_metadata()
-        self._warm_up()
+        #: Whether the outputs are probabilities (checked once at load) rather than logits.
+        self.gives_probabilities = self._warm_up()
         log.info("loaded model %s: input %s, output %s, %d threads", self.path, self._input.shape,
                  self._output.shape, intra_op_num_threads)
 
@@ -120,7 +122,7 @@ class SegmentationModel:
         :raises ModelError: the model produced an output of the wrong shape.
         """
         t0 = time.perf_counter()
-        classes, confidence = decide(self.scores(rgb))
+        classes, confidence = decide(self.scores(rgb), self.gives_probabilities)
         return Prediction(*fit(classes, confidence, rgb.shape[:2]), (time.perf_counter() - t0) * 1e3)
 
     def scores(self, rgb: NDArray[np.uint8]) -> NDArray[np.float32]:
@@ -134,7 +136,7 @@ class SegmentationModel:
 
     def probabilities(self, rgb: NDArray[np.uint8]) -> NDArray[np.float32]:
         """Class probabilities (13, h, w) in class-id order (softmax applied when the model gives logits)."""
-        return to_probabilities(self.scores(rgb))
+        return to_probabilities(self.scores(rgb), self.gives_probabilities)
 
     def _open(self) -> ort.InferenceSession:
         if not self.path.is_file():
@@ -178,15 +180,17 @@ class SegmentationModel:
         if declared is not None and declared.split(",") != list(self.classes):
             raise self._error(f"tta.classes {','.join(self.classes)}", f"tta.classes {declared}")
 
-    def _warm_up(self) -> None:
+    def _warm_up(self) -> bool:
         # One run at load: the first inference allocates, and a symbolic channel count is checked here.
+        # Returns whether the model ends in a softmax (its output sums to 1 for any input).
         h, w = self.input_size or (WARMUP_SIDE_PX, WARMUP_SIDE_PX)
         try:
-            self._run(np.zeros((1, 3, h, w), np.float32))
+            out = self._run(np.zeros((1, 3, h, w), np.float32))
         except ModelError:
             raise
         except Exception as exc:  # onnxruntime's runtime failures have no common base class
             raise ModelError(str(self.path), f"fails on a {h}x{w} input: {exc}") from exc
+        return is_probabilities(out)
 
     def _prepare(self, rgb: NDArray[np.uint8]) -> NDArray[np.float32]:
         if self.input_size is not None and rgb.shape[:2] != self.input_size:
@@ -239,12 +243,17 @@ def is_probabilities(scores: NDArray[np.float32]) -> bool:
     return bool(scores.min() >= -PROB_SUM_TOL and float(np.max(np.abs(sums - 1.0))) <= PROB_SUM_TOL)
 
 
-def to_probabilities(scores: NDArray[np.float32]) -> NDArray[np.float32]:
-    """(13, h, w) probabilities or logits -> probabilities (a softmax over the channels for logits)."""
-    if is_probabilities(scores):
+def to_probabilities(scores: NDArray[np.float32], probabilities: bool | None = None) -> NDArray[np.float32]:
+    """(13, h, w) probabilities or logits -> probabilities (a softmax over the channels for logits).
+
+    ``probabilities`` says which the scores are (``None``: check them).
+    """
+    if is_probabilities(scores) if probabilities is None else probabilities:
         return scores
-    e = np.exp(scores - np.max(scores, axis=0, keepdims=True))
-    return (e / np.sum(e, axis=0, keepdims=True)).astype(np.float32)
+    e = np.subtract(scores, np.max(scores, axis=0, keepdims=True), dtype=np.float32)
+    np.exp(e, out=e)
+    e /= np.sum(e, axis=0, keepdims=True)
+    return e
 
 
 def fit(classes: NDArray[np.uint8], confidence: NDArray[np.float32],
@@ -257,14 +266,19 @@ def fit(classes: NDArray[np.uint8], confidence: NDArray[np.float32],
             cv2.resize(confidence, (w, h), interpolation=cv2.INTER_NEAREST))
 
 
-def decide(scores: NDArray[np.float32]) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
-    """(13, h, w) probabilities or logits -> ids (h, w) uint8 and the winner's probability (h, w)."""
-    classes = np.argmax(scores, axis=0).astype(np.uint8)
-    top = np.max(scores, axis=0)
-    if is_probabilities(scores):
+def decide(scores: NDArray[np.float32],
+           probabilities: bool | None = None) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
+    """(13, h, w) probabilities or logits -> ids (h, w) uint8 and the winner's probability (h, w).
+
+    ``probabilities`` says which the scores are (``None``: check them). Ties go to the lower id.
+    """
+    classes, top = argmax_planes(scores)
+    if is_probabilities(scores) if probabilities is None else probabilities:
         confidence = top
     else:  # logits: softmax probability of the winner, 1 / sum_k exp(l_k - l_max)
-        confidence = 1.0 / np.sum(np.exp(scores - top[None]), axis=0)
+        e = np.subtract(scores, top[None], dtype=np.float32)
+        np.exp(e, out=e)
+        confidence = np.float32(1.0) / np.sum(e, axis=0)
     # Rounding can put a probability a hair outside (0, 1]; the contract is the open-closed interval.
-    confidence = np.clip(confidence, np.finfo(np.float32).tiny, 1.0).astype(np.float32)
-    return classes, confidence
+    np.clip(confidence, np.finfo(np.float32).tiny, np.float32(1.0), out=confidence)
+    return classes, confidence.astype(np.float32, copy=False)

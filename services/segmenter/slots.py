@@ -89,13 +89,13 @@ class SlotSet:
         used = self.resolve(tier)
         models = self.slots[used]
         if len(models) == 1:
-            classes, confidence = decide(models[0].scores(rgb))
+            classes, confidence = decide(models[0].scores(rgb), models[0].gives_probabilities)
         else:
-            probs = [to_probabilities(m.scores(rgb)) for m in models]
+            probs = [to_probabilities(m.scores(rgb), m.gives_probabilities) for m in models]
             shapes = {p.shape for p in probs}
             if len(shapes) != 1:
                 raise ModelError("+".join(m.name for m in models), f"ensemble outputs differ in size: {shapes}")
-            classes, confidence = decide(np.mean(probs, axis=0, dtype=np.float32))
+            classes, confidence = decide(np.mean(probs, axis=0, dtype=np.float32), True)
         classes, confidence = fit(classes, confidence, rgb.shape)
         return SlotResult(classes, confidence, used, tuple(m.name for m in models), (time.perf_counter() - t0) * 1e3)
 

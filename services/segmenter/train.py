@@ -33,15 +33,27 @@ from services.segmenter.nets import ARCHS, build
 log = logging.getLogger(__name__)
 
 
-def class_weights(labels: list[NDArray[np.uint8]], max_weight: float = 10.0) -> NDArray[np.float32]:
-    """1/sqrt(pixel share) per class, scaled to mean 1 over the classes present, capped at ``max_weight``."""
+def pixel_share(labels: list[NDArray[np.uint8]]) -> NDArray[np.float64]:
+    """Share of each class among the labelled pixels."""
     counts = np.zeros(N_CLASSES, np.float64)
     for lab in labels:
         counts += np.bincount(lab[lab != UNKNOWN].ravel(), minlength=N_CLASSES)[:N_CLASSES]
-    share = counts / max(counts.sum(), 1.0)
+    share: NDArray[np.float64] = counts / max(counts.sum(), 1.0)
+    return share
+
+
+def class_weights(labels: list[NDArray[np.uint8]], max_weight: float = 10.0) -> NDArray[np.float32]:
+    """1/sqrt(pixel share) per class, scaled to mean 1 over the classes present, capped at ``max_weight``."""
+    share = pixel_share(labels)
     w = np.where(share > 0, 1.0 / np.sqrt(np.maximum(share, 1e-12)), 0.0)
     w /= w[share > 0].mean()
     return np.minimum(w, max_weight).astype(np.float32)
+
+
+def rare_classes(labels: list[NDArray[np.uint8]], below: float) -> tuple[int, ...]:
+    """Classes present in ``labels`` with a pixel share under ``below``."""
+    share = pixel_share(labels)
+    return tuple(int(c) for c in np.flatnonzero((share > 0) & (share < below)))
 
 
 def batches(images: list[NDArray[np.uint8]], labels: list[NDArray[np.uint8]], aug: data.Augment, batch: int,
@@ -71,7 +83,9 @@ def train(model: nn.Module, a: argparse.Namespace) -> dict[str, Any]:
     images, labels = data.load(a.data, "train", a.limit)
     val_images, val_labels = data.load(a.data, "val", a.val_limit) if (a.data / "val").is_dir() else ([], [])
     weights = torch.from_numpy(class_weights(labels))
-    aug = data.Augment(size=a.size)
+    focus = rare_classes(labels, a.rare_share) if a.focus_p > 0 else ()
+    log.info("crops focus on %s with p = %.2f", [NAMES[c] for c in focus], a.focus_p)
+    aug = data.Augment(size=a.size, focus=focus, focus_p=a.focus_p)
     steps = a.epochs * (len(images) // a.batch)
     opt = torch.optim.AdamW(model.parameters(), lr=a.lr, weight_decay=1e-4)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=a.lr, total_steps=max(steps, 1), pct_start=0.1)
@@ -122,6 +136,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--int8", action="store_true", help="write a static int8 QDQ model (onnxruntime.quantization)")
     p.add_argument("--fp32-out", type=Path, help="with --int8: also keep the fp32 model here")
     p.add_argument("--calibration-images", type=int, default=32)
+    p.add_argument("--focus-p", type=float, default=0.5,
+                   help="share of crops placed around a pixel of a rare class (0: plain random crops)")
+    p.add_argument("--rare-share", type=float, default=0.01, help="a class under this pixel share is rare")
     return p
 
 

@@ -83,3 +83,16 @@ def test_metrics_on_a_known_case() -> None:
     assert s.iou["objects"] == pytest.approx(1 / 2)  # tp 1, truth 2 (one predicted unknown), predicted 1
     assert np.isnan(s.iou["person"])
     assert s.mean_iou == pytest.approx((1 / 2 + 2 / 3 + 1 / 2) / 3)
+
+
+def test_focus_crops_hold_a_rare_class_pixel() -> None:
+    lab = np.full((120, 160), 12, np.uint8)
+    lab[100, 150] = 3  # one person pixel in a corner
+    rgb = np.zeros((120, 160, 3), np.uint8)
+    plain = Augment(size=(32, 32), scale=(1.0, 1.0), flip_p=0.0)
+    focused = Augment(size=(32, 32), scale=(1.0, 1.0), flip_p=0.0, focus=(3,), focus_p=1.0)
+    hits_plain = sum(3 in plain(rgb, lab, np.random.default_rng(s))[1] for s in range(40))
+    assert all(3 in focused(rgb, lab, np.random.default_rng(s))[1] for s in range(40))
+    assert hits_plain < 10
+    # without the class in the image, focus changes nothing
+    assert focused(rgb, np.full_like(lab, 12), np.random.default_rng(0))[1].shape == (32, 32)

@@ -11,7 +11,7 @@ from numpy.typing import NDArray
 from common.classes import COLORS_RGB, N_CLASSES
 from common.errors import ConfigError, InvalidInput, ModelError
 from services.segmenter import prototype
-from services.segmenter.model import Prediction, SegmentationModel
+from services.segmenter.model import Prediction, SegmentationModel, decide
 
 pytest.importorskip("onnx")  # building models is a test-time dependency (the test extra)
 
@@ -142,6 +142,19 @@ def test_logits_output_gets_softmax_confidence(tmp_path: Path) -> None:
     # all 13 logits equal: argmax is class 0, softmax gives each 1/13
     assert np.all(pred.classes == 0)
     np.testing.assert_allclose(pred.confidence, 1.0 / N_CLASSES, rtol=1e-5)
+
+
+def test_decide_matches_argmax_and_softmax_for_logits_and_probabilities() -> None:
+    rng = np.random.default_rng(5)
+    logits = rng.normal(0, 3, (N_CLASSES, 20, 30)).astype(np.float32)
+    logits[4, 0, :] = logits[2, 0, :] = 50.0  # ties go to the lower id, as np.argmax
+    e = np.exp(logits - logits.max(axis=0))
+    probs = (e / e.sum(axis=0)).astype(np.float32)
+    for scores, flag in ((logits, False), (logits, None), (probs, True), (probs, None)):
+        classes, conf = decide(scores, flag)
+        np.testing.assert_array_equal(classes, np.argmax(logits, axis=0))
+        np.testing.assert_allclose(conf, probs.max(axis=0), rtol=1e-5)
+    assert (decide(logits)[0][0] == 2).all()
 
 
 @pytest.mark.parametrize(
