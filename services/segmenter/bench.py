@@ -46,7 +46,8 @@ def at_size(specs: dict[Tier, SlotSpec | None], size: tuple[int, int]) -> dict[T
                                                             for m in s.models)) for t, s in specs.items()}
 
 
-def _median_ms(fn: Callable[[], object], repeat: int, warmup: int = 2) -> float:
+def _median_ms(fn: Callable[[], object], repeat: int, warmup: int = 10) -> float:
+    """Steady-state median: the first runs after loading a session allocate and are slower."""
     return median(timed(fn, repeat, warmup))
 
 

@@ -46,6 +46,18 @@ def test_torch_onnx_onnxruntime_round_trip_gives_the_same_classes(arch: str, tmp
     assert float(np.mean(m.predict(other).classes == torch_classes(net, other))) > 0.999
 
 
+@pytest.mark.parametrize(("stride", "dil"), [(16, (2, 3, 6, 9, 12)), (8, (3, 6, 12, 18, 24))])
+def test_denseaspp_runs_at_its_output_stride(stride: int, dil: tuple[int, ...]) -> None:
+    from services.segmenter.nets.denseaspp import DenseASPPMobileNetV2
+
+    net = DenseASPPMobileNetV2(N_CLASSES, output_stride=stride).eval()
+    with torch.no_grad():
+        x = torch.zeros(1, 3, 64, 96)
+        assert tuple(net.backbone(x).shape[-2:]) == (64 // stride, 96 // stride)
+        assert tuple(net(x).shape) == (1, N_CLASSES, 64, 96)  # logits at the input size
+    assert tuple(layer[5].dilation[0] for layer in net.aspp) == dil
+
+
 def test_int8_qdq_model_loads_and_mostly_agrees(tmp_path: Path) -> None:
     torch.manual_seed(0)
     net = build("denseaspp_mbv2", N_CLASSES).eval()
