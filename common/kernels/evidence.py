@@ -64,15 +64,16 @@ def summarize(evidence: F32, min_total: float = 1e-3) -> Summary:
 
     ``UNKNOWN`` / NaN where the total evidence is below ``min_total`` (nothing seen, or all decayed).
     """
-    best, share = leaders(evidence)
-    return mask_weak(best, share, totals(evidence), min_total)
+    total = totals(evidence)
+    best, share = leaders(evidence, total)
+    return mask_weak(best, share, total, min_total)
 
 
-def leaders(evidence: F32) -> tuple[NDArray[np.uint8], F32]:
-    """(winning class, its share of the cell's total) per cell, whatever the total; share is NaN at 0."""
+def leaders(evidence: F32, total: F32) -> tuple[NDArray[np.uint8], F32]:
+    """(winning class, its share of the cell's ``total``) per cell, whatever the total; share is NaN at 0."""
     best, top = argmax_planes(evidence)
     with np.errstate(invalid="ignore", divide="ignore"):
-        share: F32 = top / totals(evidence)
+        share: F32 = top / total
     return best, share
 
 

@@ -112,8 +112,8 @@ class Evidence:
                 self.seen_stamps[s.camera] = s.stamp_ns
             self._leaders = None
         if self._leaders is None:
-            self._leaders = evidence.leaders(self.values)
             self._total = evidence.totals(self.values)
+            self._leaders = evidence.leaders(self.values, self._total)
         else:
             self._total *= factor
         summary = evidence.mask_weak(*self._leaders, self._total, a.min_evidence)
