@@ -19,12 +19,12 @@ robot in whole cells, keeping the overlap.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import NamedTuple
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from common import layers as L
 from common.geometry import GridGeometry, shifted
@@ -33,20 +33,34 @@ from common.kernels.visibility import lowest_ray_height
 F32 = NDArray[np.float32]
 
 
-@dataclass(frozen=True)
-class ElevationParams:
-    """Map size and filter constants (units in the names)."""
+class ElevationParams(BaseModel):
+    """Map size and filter constants (units in the names); the one set of defaults (the mapper's
+    settings nest this model)."""
 
-    resolution_m: float = 0.05
-    length_m: tuple[float, float] = (10.0, 10.0)
-    min_variance_m2: float = 1e-4
-    max_variance_m2: float = 0.25
-    mahalanobis_threshold: float = 2.5
-    multi_height_noise_m2: float = 4e-4
-    top_band_sigmas: float = 5.0
-    visibility_margin_m: float = 0.1
-    visibility_bin_deg: float = 0.5
-    visibility_window_m: float = 2.0
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    resolution_m: float = Field(0.05, gt=0.0, le=10.0, description="cell size [m]")
+    length_m: tuple[float, float] = Field((10.0, 10.0), description="map size along x, y [m] (whole cells)")
+    min_variance_m2: float = Field(1e-4, gt=0.0, description="variance clamp, lower [m^2]")
+    max_variance_m2: float = Field(0.25, gt=0.0, le=1e4, description="variance clamp, upper [m^2]")
+    mahalanobis_threshold: float = Field(2.5, gt=0.0, le=1e6, description="gate [sigma]")
+    multi_height_noise_m2: float = Field(4e-4, ge=0.0, le=1e4,
+                                         description="variance added per scan that saw the cell much lower [m^2]")
+    top_band_sigmas: float = Field(5.0, gt=0.0, le=1e6,
+                                   description="points this many point-sigmas below a cell's top are ground")
+    visibility_margin_m: float = Field(0.1, gt=0.0, description="ray clearing: height above the ray [m]")
+    visibility_bin_deg: float = Field(0.5, gt=0.0, le=45.0, description="ray clearing: azimuth bin [deg]")
+    visibility_window_m: float = Field(2.0, gt=0.0, description="ray clearing: local-ground window [m]")
+
+    @model_validator(mode="after")
+    def _consistent(self) -> ElevationParams:
+        for length in self.length_m:
+            cells = length / self.resolution_m
+            if length <= 0 or abs(cells - round(cells)) > 1e-6:
+                raise ValueError(f"length_m {length} must be a whole number of {self.resolution_m} m cells")
+        if self.min_variance_m2 >= self.max_variance_m2:
+            raise ValueError("min_variance_m2 must be below max_variance_m2")
+        return self
 
 
 class ScanStats(NamedTuple):

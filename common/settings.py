@@ -14,6 +14,7 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 from common.classes import DEFAULT_SCORES, NAMES
 
 WEIGHT_TOL = 1e-6
+LogLevel = Literal["debug", "info", "warning", "error"]
 
 
 class ZenohSettings(BaseModel):
@@ -176,6 +177,7 @@ class ServiceSettings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="TTA_", env_nested_delimiter="__", extra="ignore")
 
     robot: str = Field("robot", pattern=r"^[A-Za-z0-9_\-.]+$")
+    log_level: LogLevel = Field("info", description="logging level of the process")
     zenoh: ZenohSettings = ZenohSettings()
     stale_after_s: float = Field(0.5, gt=0.0, description="a stream is stale after this long without data [s]")
     health_period_s: float = Field(1.0, gt=0.0, description="health publication period [s]")

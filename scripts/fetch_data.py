@@ -25,6 +25,8 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
+from services.runtime import setup_logging
+
 REPO = Path(__file__).resolve().parents[1]
 CACHE = Path(os.environ.get("TTA_DATA_CACHE", REPO / ".cache" / "tta-data"))
 FIXTURES = REPO / "tests" / "data" / "real"
@@ -138,7 +140,7 @@ def vlp16_pcap_fixture(packets: Path) -> Path:
     capture's hour, 2018-02-26 09:00 UTC, which puts the first packet at the rawlog's 09:24:21.085268)."""
     sys.path.insert(0, str(REPO))
     from common.kernels import velodyne
-    from services.mapper.formats.pcap import write_pcap
+    from tools.readers.pcap import write_pcap
 
     p = velodyne.as_packets(packets.read_bytes())
     hour_ns = 1_519_635_600_000_000_000
@@ -190,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--fixtures", action="store_true", help="also re-extract and check the committed fixtures")
     ap.add_argument("--ascii-pcd", type=Path, metavar="FILE", help="write the ASCII PCD that PCL converted")
     a = ap.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
+    setup_logging()
     CACHE.mkdir(parents=True, exist_ok=True)
     if a.ascii_pcd:
         log.info("wrote %s", vlp16_ascii_pcd(FIXTURES / "vlp16_75packets.bin", a.ascii_pcd))

@@ -277,7 +277,16 @@ async def _allow_header(request: Request, call_next: Callable[[Request], Awaitab
     return response
 
 
-def serve(app: FastAPI, http: HttpSettings, log_level: str = "info") -> None:
-    """Run the app with uvicorn until SIGINT/SIGTERM."""
-    logging.basicConfig(level=log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+LOG_FORMAT = "%(asctime)s %(levelname)s %(name)s: %(message)s"
+
+
+def setup_logging(level: str = "info") -> None:
+    """The one logging set-up of every entry point (services, tools, ``tta``): one format, a level name."""
+    logging.basicConfig(level=level.upper(), format=LOG_FORMAT)
+    logging.getLogger("httpx").setLevel(logging.WARNING)
+
+
+def serve(app: FastAPI, settings: ServiceSettings, http: HttpSettings) -> None:
+    """Run the app with uvicorn until SIGINT/SIGTERM, logging at ``settings.log_level``."""
+    setup_logging(settings.log_level)
     uvicorn.run(app, host=http.host, port=http.port, log_level="warning", access_log=False)

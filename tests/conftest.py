@@ -12,7 +12,7 @@ import zenoh
 
 from common.settings import ZenohSettings
 from common.transport import open_session
-from tta.launch import free_port
+from tools.launch import free_port
 
 REPO = Path(__file__).resolve().parents[1]
 T = TypeVar("T")

@@ -10,8 +10,10 @@ import secrets
 import socket
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
+from services.runtime import setup_logging
 from tta.supervisor import Child, Supervisor
 
 log = logging.getLogger("tta")
@@ -94,12 +96,6 @@ def cmd_router(a: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_bench(a: argparse.Namespace) -> int:
-    from tta.bench import main as bench_main
-
-    return bench_main([a.what] + (["--quick"] if a.quick else []))
-
-
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="tta", description="Real-time terrain traversability.")
     sub = p.add_subparsers(dest="verb", required=True)
@@ -115,11 +111,9 @@ def parser() -> argparse.ArgumentParser:
     r = sub.add_parser("router", help="run only a Zenoh router")
     r.add_argument("--listen", default="tcp/127.0.0.1:7447")
     r.set_defaults(fn=cmd_router)
-    sub.add_parser("sim", help="run only the simulated vehicle (see tta sim --help)")
-    b = sub.add_parser("bench", help="speed benchmarks on this machine (JSON + table)")
-    b.add_argument("what", choices=["mapper", "fuser", "segmenter"])
-    b.add_argument("--quick", action="store_true", help="smoke run: few repeats, 100k-point cloud")
-    b.set_defaults(fn=cmd_bench)
+    sub.add_parser("sim", help="run only the simulated vehicle (see tta sim --help); tta sim dataset: "
+                   "export a segmentation data set")
+    sub.add_parser("bench", help="speed benchmarks on this machine (tta bench NAME [--quick]: a table + JSON)")
     sub.add_parser("eval", help="accuracy against the simulator's ground truth (see tta eval --help)")
     sub.add_parser("map", help="offline: map recorded point clouds (tta map FILE... -o OUT; see tta map --help)")
     sub.add_parser("segment", help="offline: segment images to colour-coded PNGs (tta segment IMAGE... -o OUTDIR)")
@@ -127,26 +121,40 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+#: Verbs with parsers of their own (their options and ``--help`` pass through): verb -> entry point.
+def _own_parser(verb: str) -> Callable[[list[str]], int] | None:
+    if verb == "map":
+        from tools.mapping import main as map_main
+        return map_main
+    if verb == "eval":
+        from tools.evaluation.report import main as eval_main
+        return eval_main
+    if verb == "bench":
+        from tools.bench import main as bench_main
+        return bench_main
+    if verb == "segment":
+        from tools.segmentation.segment import segment_main
+        return segment_main
+    if verb == "train-segmenter":
+        from tools.segmentation.segment import train_main
+        return train_main
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    logging.getLogger("httpx").setLevel(logging.WARNING)
+    setup_logging(os.environ.get("TTA_LOG_LEVEL", "info"))
     args = sys.argv[1:] if argv is None else list(argv)
-    if args[:1] == ["map"]:  # its own parser, so that `tta map --help` and its options pass through
-        from services.mapper.offline import main as map_main
+    if args[:2] == ["sim", "dataset"]:
+        from tools.datasets.sim import main as dataset_main
 
-        return int(map_main(args[1:]))
-    if args[:1] == ["eval"]:
-        from services.evaluation.report import main as eval_main
-
-        return int(eval_main(args[1:]))
+        return int(dataset_main(args[2:]))
     if args[:1] == ["sim"]:
         from services.sim.__main__ import main as sim_main
 
         return int(sim_main(args[1:]))
-    if args[:1] in (["train-segmenter"], ["segment"]):  # own parsers; train-segmenter needs the `train` extra
-        from services.segmenter import offline
-
-        return int(offline.main(args))
+    entry = _own_parser(args[0]) if args else None
+    if entry is not None:
+        return int(entry(args[1:]))
     a = parser().parse_args(args)
     return int(a.fn(a))
 

@@ -26,4 +26,4 @@ def build_app(settings: FuserSettings) -> FastAPI:
 
 def main() -> None:
     settings = FuserSettings()
-    serve(build_app(settings), settings.http)
+    serve(build_app(settings), settings, settings.http)

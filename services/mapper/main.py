@@ -15,4 +15,4 @@ def build_app(settings: MapperSettings) -> FastAPI:
 
 def main() -> None:
     settings = MapperSettings()
-    serve(build_app(settings), settings.http)
+    serve(build_app(settings), settings, settings.http)

@@ -1,10 +1,10 @@
-"""Mapper settings (env ``TTA_*``, nested with ``__``, e.g. ``TTA_MAPPER__RESOLUTION_M=0.1``)."""
+"""Mapper settings (env ``TTA_*``, nested with ``__``, e.g. ``TTA_MAPPER__ELEVATION__RESOLUTION_M=0.1``)."""
 
 from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field
 
 from common.elevation import ElevationParams
 from common.settings import HttpSettings, ServiceSettings
@@ -15,20 +15,12 @@ class MapperParams(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    length_m: tuple[float, float] = (10.0, 10.0)
-    resolution_m: float = Field(0.05, gt=0.0)
-    # filter
-    min_variance_m2: float = Field(1e-4, gt=0.0)
-    max_variance_m2: float = Field(0.25, gt=0.0)
-    mahalanobis_threshold: float = Field(2.5, gt=0.0)
-    multi_height_noise_m2: float = Field(4e-4, ge=0.0, description="variance added per scan that saw it lower")
-    top_band_sigmas: float = Field(5.0, gt=0.0, description="points this many sigmas below a cell's top are ground")
+    elevation: ElevationParams = Field(ElevationParams(), description="map size and filter constants")
+    # motion
     motion_variance_m2_per_m: float = Field(1e-4, ge=0.0, description="variance growth per metre driven")
     time_variance_m2_per_s: float = Field(0.0, ge=0.0, description="variance growth per second")
     # visibility clearing (LiDAR rays)
     visibility: bool = True
-    visibility_margin_m: float = Field(0.1, gt=0.0)
-    visibility_window_m: float = Field(2.0, gt=0.0)
     # sensor noise
     lidar_range_sigma_m: float = Field(0.03, gt=0.0, description="VLP-16 range noise")
     lidar_angular_sigma_rad: float = Field(0.001, ge=0.0)
@@ -48,23 +40,6 @@ class MapperParams(BaseModel):
     step_radius_cells: int = Field(
         1, ge=0, description="0: step to the 4-neighbours; >0: highest minus lowest in the (2r+1)^2 window")
     roughness_radius_cells: int = Field(1, ge=1)
-
-    @model_validator(mode="after")
-    def _consistent(self) -> MapperParams:
-        for length in self.length_m:
-            if length <= 0 or abs(length / self.resolution_m - round(length / self.resolution_m)) > 1e-6:
-                raise ValueError(f"length_m {length} must be a whole number of {self.resolution_m} m cells")
-        if self.min_variance_m2 >= self.max_variance_m2:
-            raise ValueError("min_variance_m2 must be below max_variance_m2")
-        return self
-
-    def elevation(self) -> ElevationParams:
-        """The map core's parameters."""
-        return ElevationParams(
-            resolution_m=self.resolution_m, length_m=self.length_m, min_variance_m2=self.min_variance_m2,
-            max_variance_m2=self.max_variance_m2, mahalanobis_threshold=self.mahalanobis_threshold,
-            multi_height_noise_m2=self.multi_height_noise_m2, top_band_sigmas=self.top_band_sigmas,
-            visibility_margin_m=self.visibility_margin_m, visibility_window_m=self.visibility_window_m)
 
 
 class MapperSettings(ServiceSettings):

@@ -15,4 +15,4 @@ def build_app(settings: SegmenterSettings) -> FastAPI:
 
 def main() -> None:
     settings = SegmenterSettings()
-    serve(build_app(settings), settings.http)
+    serve(build_app(settings), settings, settings.http)

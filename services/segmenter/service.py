@@ -1,8 +1,8 @@
 """The segmenter: camera images -> class-id images, with the density switch choosing the model slot.
 
-Per camera, the density of the latest output picks the tier of the next frame (:mod:`.switch`); the
-slots were loaded and checked at start (:mod:`.slots`). Frames it had no time for are dropped and
-counted (``LatestInbox``: the latest frame per camera wins, no queue).
+The frame step, density switch included, is :class:`.core.FrameSegmenter`; this module wires it to
+Zenoh. Frames it had no time for are dropped and counted (``LatestInbox``: the latest frame per
+camera wins, no queue).
 """
 
 from __future__ import annotations
@@ -13,35 +13,16 @@ import time
 import zenoh
 
 from common import keys
-from common.classes import density
-from common.errors import ConfigError, TerrainError
-from common.messages import Config, Image, SemanticImage, decode, encode
-from common.settings import SegmenterTunables, Tunables
+from common.errors import TerrainError
+from common.messages import Config, Image, decode, encode
+from common.settings import Tunables
 from common.transport import LatestInbox, get_bytes, publisher
 from services.runtime import Service, Status
-from services.segmenter.settings import TIERS, SegmenterSettings, Tier
+from services.segmenter.core import FrameSegmenter, load_slots
+from services.segmenter.settings import TIERS, SegmenterSettings
 from services.segmenter.slots import SlotSet
-from services.segmenter.switch import DensitySwitch, target_tier
 
 log = logging.getLogger(__name__)
-
-
-def tier_for(d: float, t: SegmenterTunables) -> Tier:
-    """Density tier without hysteresis: ``dense`` above ``dense_above``, ``sparse`` below ``sparse_below``."""
-    return target_tier(d, "moderate", t.model_copy(update={"hysteresis": 0.0}))
-
-
-def load_slots(settings: SegmenterSettings) -> SlotSet:
-    """The configured slots, loaded; a bad slots file or model never raises here (it is a problem)."""
-    params = settings.segmenter
-    try:
-        specs = params.resolved_slots()
-    except ConfigError as e:
-        return SlotSet({}, [str(e)])
-    slots = SlotSet.load(specs, threads=params.threads)
-    for p in slots.problems:
-        log.error("segmenter degraded: %s", p)
-    return slots
 
 
 class Segmenter(Service):
@@ -51,9 +32,8 @@ class Segmenter(Service):
 
     def __init__(self, session: zenoh.Session, settings: SegmenterSettings, slots: SlotSet | None = None) -> None:
         super().__init__(session, settings)
-        self.slots = load_slots(settings) if slots is None else slots
-        self.tunables = Tunables().segmenter
-        self.switches: dict[str, DensitySwitch] = {}
+        self.slots = load_slots(settings.segmenter) if slots is None else slots
+        self.core = FrameSegmenter(self.slots, Tunables().segmenter)
         self.pubs: dict[str, zenoh.Publisher] = {}
         self.image_in = LatestInbox(session, keys.all_camera_images(self.robot), self.wake)
         self.config_in = LatestInbox(session, keys.config(self.robot), self.wake)
@@ -72,9 +52,8 @@ class Segmenter(Service):
             self.counters.inc("config_rejected")
             log.warning("ignoring config on %s: %s", key, e)
             return
-        self.tunables, self.config_version = tunables, cfg.version
-        for sw in self.switches.values():
-            sw.tunables = tunables
+        self.core.set_tunables(tunables)
+        self.config_version = cfg.version
 
     def step(self) -> None:
         for item in self.config_in.take():
@@ -89,27 +68,19 @@ class Segmenter(Service):
             self.counters.inc("unsegmented")
             return
         try:
-            img = decode(payload, Image)
-            switch = self.switches.setdefault(img.camera, DensitySwitch(self.tunables))
-            res = self.slots.predict(switch.tier, img.rgb)
+            out = self.core.segment(decode(payload, Image), time.monotonic())
         except TerrainError as e:
             self.reject(key, e)
             return
-        self.streams.seen(f"camera/{img.camera}")
-        d = density(res.classes)
-        model = "+".join(res.models)
-        out = SemanticImage(stamp_ns=img.stamp_ns, frame_id=img.frame_id, camera=img.camera,
-                            classes=res.classes, confidence=res.confidence, K=img.K, dist=img.dist,
-                            T_odom_camera=img.T_odom_camera, model=model, tier=res.tier,
-                            density=d, latency_ms=res.latency_ms)
-        if img.camera not in self.pubs:
-            self.pubs[img.camera] = publisher(self.session, keys.semantic(self.robot, img.camera))
-        self.pubs[img.camera].put(encode(out))
+        self.streams.seen(f"camera/{out.camera}")
+        if out.camera not in self.pubs:
+            self.pubs[out.camera] = publisher(self.session, keys.semantic(self.robot, out.camera))
+        self.pubs[out.camera].put(encode(out))
         self.counters.inc("published")
-        self.counters.inc(f"tier.{res.tier}")
-        switch.update(d, time.monotonic())
-        self.info.update(tier=res.tier, model=model, density=round(d, 4), latency_ms=round(res.latency_ms, 2),
-                         next_tier=switch.tier, switches=sum(s.switches for s in self.switches.values()))
+        self.counters.inc(f"tier.{out.tier}")
+        self.info.update(tier=out.tier, model=out.model, density=round(out.density, 4),
+                         latency_ms=round(out.latency_ms, 2), next_tier=self.core.next_tier(out.camera),
+                         switches=self.core.switch_count)
 
     def status(self) -> tuple[Status, str]:
         if not self.slots.slots:

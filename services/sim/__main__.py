@@ -5,7 +5,7 @@ Settings come from the environment (``TTA_ROBOT``, ``TTA_ZENOH__CONNECT='["tcp/1
 ``TTA_SIM__DROP='["lidar@20s-35s"]'``, ...); the options below override them. Faults name a stream
 (``lidar``, ``odom``, ``camera_<name>``, ``stereo_<name>``) and a window of simulation time.
 
-``python -m services.sim dataset ...`` writes a segmentation data set instead (see its ``--help``).
+``tta sim dataset ...`` writes a segmentation data set instead (``tools/datasets/sim.py``).
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ import zenoh
 from pydantic import ValidationError
 
 from common.transport import open_session
+from services.runtime import setup_logging
 from services.sim.service import run
 from services.sim.settings import SimParams, SimSettings
 
@@ -65,23 +66,20 @@ def main(argv: Sequence[str] | None = None, stop: threading.Event | None = None)
     parser = argparse.ArgumentParser(prog="python -m services.sim", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     argv = list(sys.argv[1:] if argv is None else argv)
-    if argv[:1] == ["dataset"]:
-        from services.sim.dataset import main as dataset_main
-
-        return dataset_main(argv[1:])
-    parser.add_argument("--log-level", default="info", choices=("debug", "info", "warning", "error"))
+    parser.add_argument("--log-level", choices=("debug", "info", "warning", "error"),
+                        help="default: TTA_LOG_LEVEL, else info")
     parser.add_argument("--seed", type=int, help="seed of the world and of all noise (TTA_SIM__SEED)")
     parser.add_argument("--drop", action="append", default=[], metavar="STREAM@T0s-T1s",
                         help="silence a stream for a window of simulation time, e.g. lidar@20s-35s (repeatable)")
     parser.add_argument("--stereo", action="store_true", help="also publish stereo pairs (TTA_SIM__CAMERA__STEREO)")
     args = parser.parse_args(argv)
-    logging.basicConfig(level=args.log_level.upper(),
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
         settings = _with_options(SimSettings(), args)
     except ValidationError as e:
+        setup_logging(args.log_level or "info")
         log.error("invalid settings: %s", e)
         return 2
+    setup_logging(args.log_level or settings.log_level)
     stop = stop if stop is not None else threading.Event()
     with _stop_on_signals(stop):
         try:

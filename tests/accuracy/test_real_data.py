@@ -28,9 +28,9 @@ from numpy.typing import NDArray
 from common.geometry import GridGeometry
 from common.kernels.projection import disparity_to_depth
 from common.kernels.stereo import sgbm_disparity
-from services.mapper import offline
 from services.mapper.pipeline import map_scans
-from services.mapper.readers import Scan, read_scans
+from tools import mapping as offline
+from tools.readers import Scan, read_scans
 
 log = logging.getLogger(__name__)
 REPO = Path(__file__).resolve().parents[2]

@@ -10,10 +10,10 @@ import pytest
 
 from common import layers as L
 from common.settings import Tunables
-from services.evaluation.harness import Run, Snapshot, drive
-from services.evaluation.truth import truth_on
-from services.mapper.reference import mean_map
 from services.sim.world import default_world
+from tools.evaluation.harness import Run, Snapshot, drive
+from tools.evaluation.truth import truth_on
+from tools.reference_maps import mean_map
 
 log = logging.getLogger(__name__)
 pytestmark = pytest.mark.slow

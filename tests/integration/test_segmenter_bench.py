@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from tta.bench import main
+from tools.bench.mapper import main
 
 
 @pytest.mark.slow

@@ -28,9 +28,9 @@ PROTO = ROOT / "models" / "prototype.onnx"
 @pytest.fixture(scope="module")
 def frame() -> tuple[Image, np.ndarray]:
     """One simulator camera frame (the data set's sample 0) as an Image, and its true class ids."""
-    from services.sim.dataset import sample
     from services.sim.rig import Rig
     from services.sim.settings import SimParams
+    from tools.datasets.sim import sample
 
     rig = Rig(SimParams(seed=0))
     f = sample(rig, 0, 0)

@@ -13,7 +13,7 @@ from common.kernels import evidence
 from common.kernels.semantic import blocks_of, to_cells
 from common.messages import GridMap, SemanticImage
 from common.settings import AppearanceSettings
-from services.fuser.service import Evidence
+from services.fuser.fusion import Evidence
 
 
 def flat_map(center_x: float = 0.0) -> GridMap:

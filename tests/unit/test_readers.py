@@ -19,9 +19,9 @@ import pytest
 
 from common.errors import ConfigError, InvalidInput
 from common.kernels import velodyne
-from services.mapper.formats.pcap import write_pcap
-from services.mapper.formats.pcd import lzf_decompress
-from services.mapper.readers import Scan, read_scans
+from tools.readers import Scan, read_scans
+from tools.readers.pcap import write_pcap
+from tools.readers.pcd import lzf_decompress
 
 REAL = Path(__file__).resolve().parents[1] / "data" / "real"
 PACKETS = REAL / "vlp16_75packets.bin"

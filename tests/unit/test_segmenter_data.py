@@ -10,8 +10,8 @@ import pytest
 
 from common.classes import N_CLASSES, UNKNOWN, colorize
 from common.errors import ConfigError
-from services.segmenter.data import Augment, load, normalise, pairs
-from services.segmenter.metrics import confusion, scores
+from tools.segmentation.data import Augment, load, normalise, pairs
+from tools.segmentation.metrics import confusion, scores
 
 
 def write_layout(root: Path, n: int = 3, split: str | None = "train") -> None:

@@ -10,8 +10,8 @@ from numpy.typing import NDArray
 
 from common.classes import COLORS_RGB, N_CLASSES
 from common.errors import ConfigError, InvalidInput, ModelError
-from services.segmenter import prototype
 from services.segmenter.model import Prediction, SegmentationModel, decide
+from tools.segmentation import prototype
 
 pytest.importorskip("onnx")  # building models is a test-time dependency (the test extra)
 
@@ -84,7 +84,7 @@ def test_confidence_is_in_the_half_open_unit_interval(model: SegmentationModel) 
 
 
 def test_committed_model_is_what_the_builder_makes() -> None:
-    """A stale models/prototype.onnx fails here: regenerate with `python -m services.segmenter.prototype`."""
+    """A stale models/prototype.onnx fails here: regenerate with `python -m tools.segmentation.prototype`."""
     assert COMMITTED.read_bytes() == prototype.build_model().SerializeToString()
 
 

@@ -9,16 +9,16 @@ import numpy as np
 import pytest
 
 from common.classes import colorize, labels_from_colors
-from services.segmenter import offline
+from tta import cli as offline
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")
 def sim_image(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, np.ndarray]:
-    from services.sim.dataset import sample
     from services.sim.rig import Rig
     from services.sim.settings import SimParams
+    from tools.datasets.sim import sample
 
     f = sample(Rig(SimParams(seed=0)), 0, 1)
     p = tmp_path_factory.mktemp("img") / "frame.png"

@@ -11,10 +11,10 @@ from numpy.typing import NDArray
 
 from common.classes import COLORS_RGB, N_CLASSES, NAMES
 from common.errors import ConfigError, InvalidInput, ModelError
-from services.segmenter import prototype
 from services.segmenter.model import SegmentationModel
 from services.segmenter.settings import ModelSpec, SegmenterParams, SegmenterSettings, Slots, SlotSpec
 from services.segmenter.slots import SlotSet
+from tools.segmentation import prototype
 
 pytest.importorskip("onnx")
 

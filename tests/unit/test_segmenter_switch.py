@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from common.settings import SegmenterTunables
-from services.segmenter.service import tier_for
+from services.segmenter.core import tier_for
 from services.segmenter.switch import DensitySwitch, target_tier
 
 T = SegmenterTunables(dense_above=0.5, sparse_below=0.25, hysteresis=0.03, min_dwell_s=1.0)

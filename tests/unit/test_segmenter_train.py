@@ -9,14 +9,14 @@ import numpy as np
 import pytest
 
 from common.classes import N_CLASSES, NAMES
-from services.segmenter.data import MEAN, STD, normalise
 from services.segmenter.model import SegmentationModel
+from tools.segmentation.data import MEAN, STD, normalise
 
 torch = pytest.importorskip("torch")
 pytest.importorskip("onnx")
 
-from services.segmenter.export import export_onnx, quantize_int8  # noqa: E402
-from services.segmenter.nets import ARCHS, build  # noqa: E402
+from tools.segmentation.export import export_onnx, quantize_int8  # noqa: E402
+from tools.segmentation.nets import ARCHS, build  # noqa: E402
 
 
 def image(h: int, w: int, seed: int = 0) -> np.ndarray:
@@ -48,7 +48,7 @@ def test_torch_onnx_onnxruntime_round_trip_gives_the_same_classes(arch: str, tmp
 
 @pytest.mark.parametrize(("stride", "dil"), [(16, (2, 3, 6, 9, 12)), (8, (3, 6, 12, 18, 24))])
 def test_denseaspp_runs_at_its_output_stride(stride: int, dil: tuple[int, ...]) -> None:
-    from services.segmenter.nets.denseaspp import DenseASPPMobileNetV2
+    from tools.segmentation.nets.denseaspp import DenseASPPMobileNetV2
 
     net = DenseASPPMobileNetV2(N_CLASSES, output_stride=stride).eval()
     with torch.no_grad():
@@ -70,8 +70,8 @@ def test_int8_qdq_model_loads_and_mostly_agrees(tmp_path: Path) -> None:
 
 
 def test_train_segmenter_command_end_to_end(tmp_path: Path) -> None:
-    from services.segmenter import offline
-    from services.sim.dataset import write_dataset
+    from tools.datasets.sim import write_dataset
+    from tta import cli as offline
 
     write_dataset(tmp_path / "ds", 10, seed=3)
     out = tmp_path / "m.onnx"
@@ -86,7 +86,7 @@ def test_train_segmenter_command_end_to_end(tmp_path: Path) -> None:
 
 def test_class_weights_are_inverse_sqrt_frequency_mean_one_capped_and_ignore_unknown() -> None:
     from common.classes import UNKNOWN
-    from services.segmenter.train import class_weights
+    from tools.segmentation.train import class_weights
 
     a = np.zeros((10, 100), np.uint8)  # 900 px class 0, 100 px class 1
     a[9] = 1

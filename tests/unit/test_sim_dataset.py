@@ -1,4 +1,4 @@
-"""``services.sim.dataset``: split counts 70/15/15, label images that decode to class ids, determinism."""
+"""``tools.datasets.sim``: split counts 70/15/15, label images that decode to class ids, determinism."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from common.classes import N_CLASSES, NAMES, UNKNOWN, labels_from_colors
-from services.sim.__main__ import main as sim_main
-from services.sim.dataset import main, split_counts, split_of
+from tools.datasets.sim import main, split_counts, split_of
+from tta.cli import main as tta_main
 
 
 def read_rgb(path: Path) -> np.ndarray:
@@ -51,7 +51,7 @@ def test_dataset_writes_images_labels_and_a_manifest(tmp_path: Path) -> None:
 
 def test_the_same_seed_writes_the_same_bytes(tmp_path: Path) -> None:
     for name in ("a", "b"):
-        assert sim_main(["dataset", "--n", "4", "-o", str(tmp_path / name), "--seed", "9"]) == 0
+        assert tta_main(["sim", "dataset", "--n", "4", "-o", str(tmp_path / name), "--seed", "9"]) == 0
     files = sorted(p.relative_to(tmp_path / "a") for p in (tmp_path / "a").rglob("*.png"))
     assert len(files) == 8
     for f in files:

@@ -12,7 +12,6 @@ from common.errors import ConfigError
 from common.geometry import check_rigid
 from common.messages import encode
 from services.sim import course as C
-from services.sim.bench import main as bench_main
 from services.sim.faults import Faults, parse_fault, stream_names
 from services.sim.odometry import Drift
 from services.sim.rig import Capture, Rig, camera_mount, lidar_mount
@@ -20,6 +19,7 @@ from services.sim.route import Lap
 from services.sim.service import Ticker, _jobs
 from services.sim.settings import CameraParams, OdomParams, SimParams
 from services.sim.world import default_world
+from tools.bench.sim import main as bench_main
 
 QUIET = OdomParams(drift_xy_m_per_sqrt_m=0.0, drift_yaw_deg_per_sqrt_m=0.0)
 

@@ -1,0 +1,73 @@
+"""The benchmarks behind ``tta bench NAME``: one registry, one way to run and report.
+
+Each benchmark module defines ``BENCHMARK``, a :class:`Benchmark` that declares its figures (name ->
+what and in which unit) and the targets some of them must stay under, and a ``run(quick)`` that
+measures with :mod:`common.timing` on the services' own cores. :func:`main` looks the name up,
+checks that the run returned exactly the declared figures, and prints a table and one JSON line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Callable, Mapping, Sequence
+
+from tools.bench.base import Benchmark
+
+__all__ = ["REGISTRY", "Benchmark", "get", "main", "table"]
+
+
+def _mapper() -> Benchmark:
+    from tools.bench import mapper
+    return mapper.BENCHMARK
+
+
+def _fuser() -> Benchmark:
+    from tools.bench import fuser
+    return fuser.BENCHMARK
+
+
+def _segmenter() -> Benchmark:
+    from tools.bench import segmenter
+    return segmenter.BENCHMARK
+
+
+def _sim() -> Benchmark:
+    from tools.bench import sim
+    return sim.BENCHMARK
+
+
+#: Benchmark name -> loader (modules are imported only when their benchmark runs).
+REGISTRY: Mapping[str, Callable[[], Benchmark]] = {
+    "mapper": _mapper, "fuser": _fuser, "segmenter": _segmenter, "sim": _sim}
+
+
+def get(name: str) -> Benchmark:
+    """The benchmark called ``name``; KeyError listing the known ones."""
+    if name not in REGISTRY:
+        raise KeyError(f"unknown benchmark {name!r}; known: {', '.join(REGISTRY)}")
+    return REGISTRY[name]()
+
+
+def table(b: Benchmark, fig: Mapping[str, float]) -> str:
+    """Figures, targets and whether each target is met, one line each."""
+    lines = [f"{'figure':44s} {'value':>12s} {'target':>10s}  what"]
+    for k, v in fig.items():
+        t = b.targets.get(k)
+        mark = "" if t is None else ("  ok" if v < t else "  MISSED")
+        lines.append(f"{k:44s} {v:12.3f} {('< ' + format(t, 'g')) if t is not None else '':>10s}{mark:8s}"
+                     f"{b.figures[k]}")
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``tta bench NAME [--quick]``: prints the table, then one JSON object of the figures."""
+    ap = argparse.ArgumentParser(prog="tta bench", description="speed figures on this machine")
+    ap.add_argument("name", choices=list(REGISTRY))
+    ap.add_argument("--quick", action="store_true", help="smoke run: few repeats, smaller inputs")
+    a = ap.parse_args(argv)
+    b = get(a.name)
+    fig = b.measure(a.quick)
+    sys.stdout.write(table(b, fig) + "\n" + json.dumps({"bench": b.name, **fig}) + "\n")
+    return 0

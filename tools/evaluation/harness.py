@@ -1,0 +1,129 @@
+"""Drive the simulated vehicle through the services' own cores, in simulated time, and score the maps
+against the course's ground truth.
+
+The steps are the services' only implementations: :class:`services.mapper.core.MapBuilder`,
+:class:`services.segmenter.core.FrameSegmenter` (the configured model slots and the density switch)
+and :class:`services.fuser.fusion.Fusion`. They are called as the running services call them: the map
+is rebuilt after every range message, fused after every new elevation map and every semantic image.
+Only the transport (and so its drops) is left out, so a run is deterministic and faster than real time.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from common.geometry import GridGeometry
+from common.gridmap import geometry_of
+from common.messages import GridMap
+from common.settings import ServiceSettings, Tunables
+from services.fuser.fusion import Fusion
+from services.mapper.core import MapBuilder
+from services.mapper.settings import MapperParams
+from services.segmenter.core import FrameSegmenter, load_slots
+from services.segmenter.settings import SegmenterParams
+from services.sim.rig import Capture, Rig
+from services.sim.settings import OdomParams, SimParams
+from tools.evaluation.metrics import Accuracy
+from tools.evaluation.truth import truth_on
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """A map as it was at ``t_s`` (kept when a drive is asked to keep them)."""
+
+    t_s: float
+    geom: GridGeometry
+    layers: dict[str, NDArray[np.float32]]
+    robot_xy: tuple[float, float]
+
+
+@dataclass
+class Run:
+    """What one drive produced: the accuracy sums, the snapshots, the LiDAR points seen (odom) and the
+    number of camera frames each tier of the density switch segmented."""
+
+    accuracy: Accuracy
+    snapshots: list[Snapshot] = field(default_factory=list)
+    points: list[NDArray[np.float32]] = field(default_factory=list)
+    tiers: Counter[str] = field(default_factory=Counter)
+
+    def summary(self) -> dict[str, object]:
+        return {**self.accuracy.summary(), "tiers": dict(sorted(self.tiers.items()))}
+
+
+def _events(rig: Rig, sim: SimParams, duration_s: float) -> list[tuple[float, str, str]]:
+    """(time [s], "lidar" | "camera", camera name) in time order, cameras staggered as the simulator does."""
+    lidar_dt, cam_dt = 1.0 / sim.rate_hz, 1.0 / sim.camera_rate_hz
+    cams = rig.cameras
+    return sorted([(k * lidar_dt, "lidar", "") for k in range(int(duration_s / lidar_dt))]
+                  + [(k * cam_dt + i * cam_dt / len(cams), "camera", c) for k in range(int(duration_s / cam_dt))
+                     for i, c in enumerate(cams)])
+
+
+def drive(seed: int = 0, start_s_m: float = 21.0, duration_s: float = 28.0, stereo_depth: bool = True,
+          snapshot_every_s: float = 1.0, keep_points: bool = False, tunables: Tunables | None = None,
+          params: MapperParams | None = None, segmenter: SegmenterParams | None = None) -> Run:
+    """Drive ``duration_s`` [s] from ``start_s_m`` [m along the lap] with exact odometry; integrate every
+    LiDAR scan (and, with ``stereo_depth``, every camera depth image), segment every camera image with
+    the slots of ``segmenter`` (default: the segmenter service's), and score the fused map every
+    ``snapshot_every_s``."""
+    sim = SimParams(seed=seed, start_s_m=start_s_m,
+                    odom=OdomParams(drift_xy_m_per_sqrt_m=0.0, drift_yaw_deg_per_sqrt_m=0.0))
+    rig = Rig(sim)
+    p = (params or MapperParams()).model_copy(update={"depth_inputs": stereo_depth})
+    t = tunables or Tunables()
+    builder = MapBuilder(p)
+    seg = FrameSegmenter(load_slots(segmenter or SegmenterParams()), t.segmenter)
+    fusion = Fusion(ServiceSettings().stale_after_s)
+    run = Run(Accuracy())
+    fused: GridMap | None = None
+    elevation: GridMap | None = None
+    next_snapshot = snapshot_every_s
+    for t_s, kind, cam in _events(rig, sim, duration_s):
+        cap = Capture(t_s, int(1e9) + int(t_s * 1e9))
+        builder.odometry(rig.odometry(cap), t_s)
+        if kind == "lidar":
+            cloud = rig.cloud(cap)
+            done = builder.add(cloud, t_s)
+            if keep_points:
+                m = builder.measure(cloud)
+                run.points.append(m.points if m is not None else np.empty((0, 3), np.float32))
+        else:
+            img = rig.image(cam, cap)
+            done = builder.add(img, t_s) if builder.wants(img) else None
+            sem = seg.segment(img, t_s)
+            run.tiers[sem.tier] += 1
+            fusion.add_semantic(sem, t_s)
+        if done is not None and done.changed:
+            elevation = builder.snapshot(t_s)
+        if elevation is not None:
+            fused = fusion.fuse(elevation, t, t_s)
+        if t_s >= next_snapshot and fused is not None:
+            next_snapshot += snapshot_every_s
+            _score(fused, rig, t, p, t_s, run, keep_points)
+    return run
+
+
+def _score(fused: GridMap, rig: Rig, t: Tunables, p: MapperParams, t_s: float, run: Run, keep: bool) -> None:
+    g = geometry_of(fused)
+    layers = dict(fused.layers)
+    truth = truth_on(g, rig.world, t_s, t, p.step_radius_cells, p.roughness_radius_cells)
+    run.accuracy.add(g, layers, truth, fused.robot_xy, rig.world.patches())
+    if keep:
+        run.snapshots.append(Snapshot(t_s, g, layers, fused.robot_xy))
+
+
+def evaluate(seed: int = 0, duration_s: float = 28.0, start_s_m: float = 21.0,
+             segmenter: SegmenterParams | None = None) -> dict[str, object]:
+    """LiDAR-only and LiDAR + stereo runs over the same drive; their summaries side by side."""
+    out: dict[str, object] = {"seed": seed, "duration_s": duration_s, "start_s_m": start_s_m}
+    for name, stereo in (("lidar", False), ("lidar_stereo", True)):
+        t0 = time.perf_counter()
+        out[name] = drive(seed, start_s_m, duration_s, stereo_depth=stereo, segmenter=segmenter).summary()
+        out[name + "_wall_s"] = round(time.perf_counter() - t0, 1)
+    return out

@@ -1,0 +1,88 @@
+"""Accuracy of maps against ground truth: per-range feature errors, coverage, traversability agreement,
+per-patch feature estimates (the paper's Tables 7 and 8)."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from common import layers as L
+from common.geometry import GridGeometry
+from services.sim.course import Patch
+from tools.evaluation.truth import Truth
+
+#: Range bins from the robot [m] (the paper's Table 7).
+BINS_M: tuple[float, ...] = (0.0, 0.5, 1.0, 2.0, 5.0)
+#: Feature layer -> (display name, unit factor to the table's unit).
+FEATURES = {L.STEP_M: ("step_cm", 100.0), L.ROUGHNESS_M: ("roughness_cm", 100.0), L.SLOPE_DEG: ("slope_deg", 1.0)}
+
+
+@dataclass
+class Accuracy:
+    """Running sums over snapshots."""
+
+    abs_err: dict[str, NDArray[np.float64]] = field(default_factory=lambda: {
+        n: np.zeros(len(BINS_M) - 1) for n, _ in FEATURES.values()})
+    count: NDArray[np.float64] = field(default_factory=lambda: np.zeros(len(BINS_M) - 1))
+    snapshots: int = 0
+    covered: int = 0
+    coverable: int = 0
+    agree: int = 0
+    compared: int = 0
+    patches: dict[str, list[dict[str, float]]] = field(default_factory=lambda: defaultdict(list))
+
+    def add(self, geom: GridGeometry, layers: dict[str, NDArray[np.float32]], truth: Truth,
+            robot_xy: tuple[float, float], patches: tuple[Patch, ...]) -> None:
+        """One snapshot of a map (elevation features, and ``t_fused`` when present)."""
+        self.snapshots += 1
+        x, y = geom.cell_centers()
+        r = np.hypot(x - robot_xy[0], y - robot_xy[1])
+        known = np.isfinite(layers[L.ELEVATION])
+        for i in range(len(BINS_M) - 1):
+            in_bin = (r >= BINS_M[i]) & (r < BINS_M[i + 1])
+            both = in_bin & np.all([np.isfinite(layers[k]) & np.isfinite(truth.features[k]) for k in FEATURES], 0)
+            self.count[i] += both.sum()
+            for k, (name, unit) in FEATURES.items():
+                self.abs_err[name][i] += unit * np.abs(layers[k][both] - truth.features[k][both]).sum()
+        near = r < BINS_M[-1]
+        self.coverable += int(near.sum())
+        self.covered += int((near & known).sum())
+        if L.T_FUSED in layers:
+            both = np.isfinite(layers[L.T_FUSED]) & np.isfinite(truth.t_fused) & near
+            self.compared += int(both.sum())
+            self.agree += int(((layers[L.T_FUSED][both] > 0.5) == (truth.t_fused[both] > 0.5)).sum())
+        for p in patches:
+            self._patch(p, x, y, layers, truth)
+
+    def _patch(self, p: Patch, x: NDArray[np.float64], y: NDArray[np.float64], layers: dict[str, NDArray[np.float32]],
+               truth: Truth) -> None:
+        inside = (x >= p.rect.x0) & (x < p.rect.x1) & (y >= p.rect.y0) & (y < p.rect.y1)
+        known = inside & np.isfinite(layers[L.STEP_M]) & np.isfinite(layers[L.ROUGHNESS_M])
+        if inside.sum() == 0 or known.sum() < 0.5 * inside.sum():
+            return
+        self.patches[p.name].append({
+            "step_cm": 100 * float(np.percentile(layers[L.STEP_M][known], 95)),
+            "roughness_cm": 100 * float(np.median(layers[L.ROUGHNESS_M][known])),
+            "slope_deg": float(np.median(layers[L.SLOPE_DEG][known & np.isfinite(layers[L.SLOPE_DEG])])),
+            "true_step_cm": 100 * float(np.percentile(truth.features[L.STEP_M][known], 95)),
+            "true_roughness_cm": 100 * float(np.median(truth.features[L.ROUGHNESS_M][known])),
+            "true_slope_deg": float(np.median(truth.features[L.SLOPE_DEG][known])),
+        })
+
+    def summary(self) -> dict[str, object]:
+        """MAE per feature and range bin, coverage, agreement, per-patch medians over snapshots."""
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mae = {name: (self.abs_err[name] / self.count).round(3).tolist() for name in self.abs_err}
+        return {
+            "bins_m": list(BINS_M),
+            "mae": mae,
+            "cells_compared_per_bin": self.count.astype(int).tolist(),
+            "snapshots": self.snapshots,
+            "coverage": self.covered / max(self.coverable, 1),
+            "traversability_agreement": self.agree / max(self.compared, 1) if self.compared else None,
+            "patches": {name: {k: round(float(np.median([s[k] for s in snaps])), 3) for k in snaps[0]}
+                        for name, snaps in self.patches.items()},
+        }

@@ -1,0 +1,80 @@
+"""``tta eval``: accuracy tables against ground truth, side by side with the paper's Tables 7 and 8."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from services.segmenter.settings import SegmenterParams
+from services.sim.world import default_world
+from tools.evaluation.harness import evaluate
+
+#: Beycimen et al., Table 7, near field: LiDAR only vs LiDAR + stereo (fused) MAE.
+PAPER_TABLE7_NEAR = {"step_cm": (1.20, 0.62), "roughness_cm": (0.80, 0.34), "slope_deg": (1.00, 0.50)}
+
+
+def table7(res: dict[str, Any]) -> str:
+    bins = res["lidar"]["bins_m"]
+    labels = [f"{bins[i]:g}-{bins[i + 1]:g} m" for i in range(len(bins) - 1)]
+    lines = ["MAE by range from the robot (LiDAR only | LiDAR + stereo); paper, near field: LiDAR | fused",
+             f"{'feature':14s}" + "".join(f"{lab:>18s}" for lab in labels) + f"{'paper near':>16s}"]
+    for feat, (p_lidar, p_fused) in PAPER_TABLE7_NEAR.items():
+        row = f"{feat:14s}"
+        for i in range(len(labels)):
+            a, b = res["lidar"]["mae"][feat][i], res["lidar_stereo"]["mae"][feat][i]
+            row += f"{a:8.2f} | {b:7.2f}"
+        lines.append(row + f"{p_lidar:8.2f} | {p_fused:5.2f}")
+    for key in ("tiers",):
+        if key in res["lidar"]:
+            lines.append(f"{'segmenter tiers (frames)':28s} {res['lidar'][key]} | {res['lidar_stereo'][key]}")
+    for key in ("coverage", "traversability_agreement"):
+        a, b = res["lidar"][key], res["lidar_stereo"][key]
+        lines.append(f"{key:28s} {a if a is None else round(a, 3)!s:>8} | {b if b is None else round(b, 3)!s:>8}")
+    return "\n".join(lines)
+
+
+def table8(res: dict[str, Any], seed: int) -> str:
+    nominal = {p.name: p for p in default_world(seed).patches()}
+    lines = ["Per patch: nominal | true on the map grid | LiDAR | LiDAR + stereo "
+             "(step = p95 of step_m, roughness and slope = medians over the patch)",
+             f"{'patch':18s} {'step cm':>32s} {'roughness cm':>32s} {'slope deg':>32s}"]
+    for name in sorted(set(res["lidar"]["patches"]) | set(res["lidar_stereo"]["patches"])):
+        a, b = res["lidar"]["patches"].get(name, {}), res["lidar_stereo"]["patches"].get(name, {})
+        p = nominal[name]
+        row = f"{name:18s}"
+        for feat, nom in (("step_cm", 100 * p.step_m), ("roughness_cm", 100 * p.roughness_m),
+                          ("slope_deg", p.slope_deg)):
+            true = b.get("true_" + feat, a.get("true_" + feat, float("nan")))
+            row += f" {nom:7.2f} {true:7.2f} {a.get(feat, float('nan')):7.2f} {b.get(feat, float('nan')):7.2f}"
+        lines.append(row)
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="tta eval", description=__doc__)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--duration", type=float, default=60.0, help="simulated seconds of driving per run")
+    ap.add_argument("--start", type=float, default=19.0, help="start on the lap [m driven]")
+    ap.add_argument("--live", action="store_true",
+                    help="start the whole system (tta up) with the simulator and score the maps it publishes, "
+                         "in real time; default: the same processing in simulated time, in this process")
+    ap.add_argument("--model", type=Path, metavar="ONNX",
+                    help="one segmentation model for every slot (e.g. models/prototype.onnx, the nearest-colour "
+                         "lookup); default: the segmenter's configured slots and density switch")
+    a = ap.parse_args(argv)
+    segmenter = SegmenterParams(model_path=a.model.resolve()) if a.model else None
+    if a.live:
+        from tools.evaluation.live import run_live
+
+        res: dict[str, Any] = {"mode": "live", "seed": a.seed, "duration_s": a.duration, "start_s_m": a.start}
+        for name, depth in (("lidar", False), ("lidar_stereo", True)):
+            res[name] = run_live(a.seed, a.duration, a.start, depth,
+                                 {"TTA_SEGMENTER__MODEL_PATH": str(a.model.resolve())} if a.model else None)
+    else:
+        res = evaluate(a.seed, a.duration, a.start, segmenter)
+    sys.stdout.write(table7(res) + "\n\n" + table8(res, a.seed) + "\n" + json.dumps(res) + "\n")
+    return 0

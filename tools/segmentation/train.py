@@ -1,0 +1,170 @@
+"""``tta train-segmenter``: train one network on images + Table-1 colour-coded labels, export to ONNX.
+
+Needs the ``train`` extra (torch, onnx); imported only by this command, never by the service.
+
+The export is ONNX opset 17 with **dynamic H and W** (``image`` (1, 3, H, W) float32, ``(x/255 - mean) /
+std`` with ImageNet mean/std, -> ``logits`` (1, 13, H, W)); the segmenter resizes frames to the slot's
+``input_size``. With ``--int8`` the written file is a static int8 QDQ model (per-channel weights,
+calibrated on training images at ``--export-size``); the fp32 file goes to ``--fp32-out`` if given.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from numpy.typing import NDArray
+from torch import nn
+
+from common.classes import N_CLASSES, NAMES, UNKNOWN
+from services.runtime import setup_logging
+from tools.segmentation import data
+from tools.segmentation.export import export_onnx, quantize_int8
+from tools.segmentation.metrics import confusion, scores
+from tools.segmentation.nets import ARCHS, build
+
+log = logging.getLogger(__name__)
+
+
+def pixel_share(labels: list[NDArray[np.uint8]]) -> NDArray[np.float64]:
+    """Share of each class among the labelled pixels."""
+    counts = np.zeros(N_CLASSES, np.float64)
+    for lab in labels:
+        counts += np.bincount(lab[lab != UNKNOWN].ravel(), minlength=N_CLASSES)[:N_CLASSES]
+    share: NDArray[np.float64] = counts / max(counts.sum(), 1.0)
+    return share
+
+
+def class_weights(labels: list[NDArray[np.uint8]], max_weight: float = 10.0) -> NDArray[np.float32]:
+    """1/sqrt(pixel share) per class, scaled to mean 1 over the classes present, capped at ``max_weight``."""
+    share = pixel_share(labels)
+    w = np.where(share > 0, 1.0 / np.sqrt(np.maximum(share, 1e-12)), 0.0)
+    w /= w[share > 0].mean()
+    return np.minimum(w, max_weight).astype(np.float32)
+
+
+def rare_classes(labels: list[NDArray[np.uint8]], below: float) -> tuple[int, ...]:
+    """Classes present in ``labels`` with a pixel share under ``below``."""
+    share = pixel_share(labels)
+    return tuple(int(c) for c in np.flatnonzero((share > 0) & (share < below)))
+
+
+def batches(images: list[NDArray[np.uint8]], labels: list[NDArray[np.uint8]], aug: data.Augment, batch: int,
+            rng: np.random.Generator) -> Any:
+    order = rng.permutation(len(images))
+    for i in range(0, len(order) - batch + 1, batch):
+        xs, ys = [], []
+        for j in order[i:i + batch]:
+            rgb, lab = aug(images[j], labels[j], rng)
+            xs.append(data.normalise(rgb))
+            ys.append(lab.astype(np.int64))
+        yield torch.from_numpy(np.stack(xs)), torch.from_numpy(np.stack(ys))
+
+
+@torch.no_grad()
+def evaluate(model: nn.Module, images: list[NDArray[np.uint8]], labels: list[NDArray[np.uint8]]) -> dict[str, float]:
+    model.eval()
+    cm = np.zeros((N_CLASSES, N_CLASSES + 1), np.int64)
+    for rgb, lab in zip(images, labels, strict=True):
+        pred = model(torch.from_numpy(data.normalise(rgb))[None]).argmax(1)[0].numpy().astype(np.uint8)
+        cm += confusion(lab, pred)
+    s = scores(cm)
+    return {"pixel_accuracy": s.pixel_accuracy, "mean_iou": s.mean_iou}
+
+
+def train(model: nn.Module, a: argparse.Namespace) -> dict[str, Any]:
+    images, labels = data.load(a.data, "train", a.limit)
+    val_images, val_labels = data.load(a.data, "val", a.val_limit) if (a.data / "val").is_dir() else ([], [])
+    weights = torch.from_numpy(class_weights(labels))
+    focus = rare_classes(labels, a.rare_share) if a.focus_p > 0 else ()
+    log.info("crops focus on %s with p = %.2f", [NAMES[c] for c in focus], a.focus_p)
+    aug = data.Augment(size=a.size, focus=focus, focus_p=a.focus_p)
+    steps = a.epochs * (len(images) // a.batch)
+    opt = torch.optim.AdamW(model.parameters(), lr=a.lr, weight_decay=1e-4)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=a.lr, total_steps=max(steps, 1), pct_start=0.1)
+    rng = np.random.default_rng(a.seed)
+    history, t0 = [], time.perf_counter()
+    for epoch in range(a.epochs):
+        model.train()
+        losses = []
+        for x, y in batches(images, labels, aug, a.batch, rng):
+            loss = F.cross_entropy(model(x), y, weight=weights, ignore_index=UNKNOWN)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            sched.step()
+            losses.append(loss.item())
+        rec: dict[str, float] = {"epoch": epoch + 1, "loss": float(np.mean(losses)),
+                                 "elapsed_s": round(time.perf_counter() - t0, 1)}
+        if val_images:
+            rec.update(evaluate(model, val_images, val_labels))
+        history.append(rec)
+        log.info("epoch %s", json.dumps(rec))
+    return {"train_images": len(images), "val_images": len(val_images), "train_s": time.perf_counter() - t0,
+            "history": history}
+
+
+def size_arg(text: str) -> tuple[int, int]:
+    h, _, w = text.lower().partition("x")
+    if not (h.isdigit() and w.isdigit()) or int(h) % 8 or int(w) % 8:
+        raise argparse.ArgumentTypeError(f"expected HxW with multiples of 8, e.g. 120x160; got {text!r}")
+    return int(h), int(w)
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="tta train-segmenter", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--data", type=Path, required=True, help="data set root (tta sim dataset output or images/labels)")
+    p.add_argument("--arch", choices=sorted(ARCHS), required=True)
+    p.add_argument("-o", "--out", type=Path, required=True, help="ONNX file to write")
+    p.add_argument("--epochs", type=int, default=3)
+    p.add_argument("--size", type=size_arg, default=(120, 160), help="training crop HxW (default 120x160)")
+    p.add_argument("--export-size", type=size_arg, default=(240, 320), help="export/calibration HxW")
+    p.add_argument("--batch", type=int, default=8)
+    p.add_argument("--lr", type=float, default=5e-3, help="peak learning rate (one-cycle AdamW)")
+    p.add_argument("--limit", type=int, help="use at most this many training images")
+    p.add_argument("--val-limit", type=int, default=40, help="validation images scored after each epoch")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=2, help="torch threads")
+    p.add_argument("--int8", action="store_true", help="write a static int8 QDQ model (onnxruntime.quantization)")
+    p.add_argument("--fp32-out", type=Path, help="with --int8: also keep the fp32 model here")
+    p.add_argument("--calibration-images", type=int, default=32)
+    p.add_argument("--focus-p", type=float, default=0.5,
+                   help="share of crops placed around a pixel of a rare class (0: plain random crops)")
+    p.add_argument("--rare-share", type=float, default=0.01, help="a class under this pixel share is rare")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    a = parser().parse_args(argv)
+    torch.manual_seed(a.seed)
+    torch.set_num_threads(a.threads)
+    model = build(a.arch, N_CLASSES)
+    report = train(model, a)
+    meta = {"tta.classes": ",".join(NAMES), "tta.arch": a.arch, "tta.mean": json.dumps(data.MEAN),
+            "tta.std": json.dumps(data.STD),
+            "tta.train": json.dumps({"data": str(a.data), "epochs": a.epochs, "size": a.size, "seed": a.seed,
+                                     "train_images": report["train_images"], "train_s": round(report["train_s"]),
+                                     "final": report["history"][-1] if report["history"] else {}})}
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        fp32 = a.fp32_out if (a.int8 and a.fp32_out) else (Path(tmp) / "fp32.onnx" if a.int8 else a.out)
+        export_onnx(model.eval(), fp32, a.export_size, meta)
+        if a.int8:
+            calib, _ = data.load(a.data, "train", a.calibration_images)
+            quantize_int8(fp32, a.out, calib, a.export_size, meta)
+    log.info("wrote %s (%.2f MB) after %.0f s of training", a.out, a.out.stat().st_size / 1e6, report["train_s"])
+    return 0
+
+
+if __name__ == "__main__":
+    setup_logging()
+    raise SystemExit(main())
