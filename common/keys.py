@@ -10,7 +10,11 @@ import re
 from typing import Final
 
 PREFIX: Final = "tta"
-_CHUNK = re.compile(r"^[A-Za-z0-9_\-.]+$")
+#: Characters of one key chunk (robot, sensor and camera names): the one definition.
+CHUNK_CHARS: Final = r"[A-Za-z0-9_\-.]+"
+#: A whole name that may stand as a key chunk (for pydantic ``pattern=``).
+CHUNK_PATTERN: Final = f"^{CHUNK_CHARS}$"
+_CHUNK = re.compile(CHUNK_PATTERN)
 
 #: Services that publish health and hold a liveliness token.
 SERVICES: Final = ("segmenter", "mapper", "fuser")

@@ -12,6 +12,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from common.classes import DEFAULT_SCORES, NAMES
+from common.keys import CHUNK_PATTERN
 
 WEIGHT_TOL = 1e-6
 LogLevel = Literal["debug", "info", "warning", "error"]
@@ -176,7 +177,7 @@ class ServiceSettings(BaseSettings):
 
     model_config = SettingsConfigDict(env_prefix="TTA_", env_nested_delimiter="__", extra="ignore")
 
-    robot: str = Field("robot", pattern=r"^[A-Za-z0-9_\-.]+$")
+    robot: str = Field("robot", pattern=CHUNK_PATTERN)
     log_level: LogLevel = Field("info", description="logging level of the process")
     zenoh: ZenohSettings = ZenohSettings()
     stale_after_s: float = Field(0.5, gt=0.0, description="a stream is stale after this long without data [s]")

@@ -110,7 +110,7 @@ class LatestInbox:
         return self.take()
 
     def close(self) -> None:
-        self._sub.undeclare()  # type: ignore[no-untyped-call]
+        self._sub.undeclare()
 
 
 Replier = Callable[[dict[str, str]], tuple[bytes, zenoh.Encoding] | None]

@@ -125,7 +125,7 @@ def write_map(npz: Path, png_dir: Path, geom: GridGeometry, layers: dict[str, ND
     if clash:
         raise ValueError(f"layer name(s) {sorted(clash)} collide with the npz metadata keys")
     arrays.update({k: np.asarray(v, np.float32) for k, v in layers.items()})
-    np.savez_compressed(npz, **arrays)
+    np.savez_compressed(npz, **arrays)  # type: ignore[arg-type]  # numpy types **kwds as allow_pickle
     for name, layer in layers.items():
         (png_dir / f"{name}.png").write_bytes(render_png(layer, name))
 

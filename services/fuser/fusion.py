@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from common import layers as L
 from common.classes import N_CLASSES, UNKNOWN
@@ -73,7 +74,7 @@ class Evidence:
         self.values = evidence.empty((1, 1))
         self.t_s: float | None = None
         self.seen_stamps: dict[str, int] = {}
-        self._leaders: tuple[np.ndarray, np.ndarray] | None = None
+        self._leaders: tuple[NDArray[np.uint8], NDArray[np.float32]] | None = None
         self._total = np.zeros((1, 1), np.float32)
 
     def align(self, geom: GridGeometry) -> None:
@@ -112,7 +113,8 @@ class Evidence:
             self._leaders = evidence.leaders(self.values, self._total)
         else:
             self._total *= factor
-        summary = evidence.mask_weak(*self._leaders, self._total, a.min_evidence)
+        best, share = self._leaders
+        summary = evidence.mask_weak(best, share, self._total, a.min_evidence)
         cid = to_cells(summary.class_id, b, elev.shape, UNKNOWN)
         conf = to_cells(summary.confidence, b, elev.shape)
         unknown = np.isnan(elev.layers[L.ELEVATION])

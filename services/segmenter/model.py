@@ -196,7 +196,8 @@ class SegmentationModel:
         if self.input_size is not None and rgb.shape[:2] != self.input_size:
             h, w = self.input_size
             shrink = h * w < rgb.shape[0] * rgb.shape[1]
-            rgb = cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+            rgb = np.asarray(cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR),
+                             np.uint8)
         # (x/255 - mean) / std as one multiply-add, on the channels-first copy.
         x = np.ascontiguousarray(rgb.transpose(2, 0, 1)[None], dtype=np.float32)
         x *= self._scale
@@ -208,7 +209,7 @@ class SegmentationModel:
         out = np.asarray(self._session.run([self._output.name], {self._input.name: blob})[0])
         if out.ndim != 4 or out.shape[:2] != (1, N_CLASSES):
             raise self._error(f"output (1, {N_CLASSES}, h, w)", f"output of shape {out.shape}")
-        return out[0].astype(np.float32, copy=False)
+        return np.asarray(out[0], np.float32)
 
     def _error(self, expected: str, found: str) -> ModelError:
         return ModelError(str(self.path), f"expected {expected}, found {found}")
@@ -250,7 +251,7 @@ def to_probabilities(scores: NDArray[np.float32], probabilities: bool | None = N
     """
     if is_probabilities(scores) if probabilities is None else probabilities:
         return scores
-    e = np.subtract(scores, np.max(scores, axis=0, keepdims=True), dtype=np.float32)
+    e: NDArray[np.float32] = np.subtract(scores, np.max(scores, axis=0, keepdims=True), dtype=np.float32)
     np.exp(e, out=e)
     e /= np.sum(e, axis=0, keepdims=True)
     return e
@@ -262,8 +263,8 @@ def fit(classes: NDArray[np.uint8], confidence: NDArray[np.float32],
     h, w = size[:2]
     if classes.shape == (h, w):
         return classes, confidence
-    return (cv2.resize(classes, (w, h), interpolation=cv2.INTER_NEAREST),
-            cv2.resize(confidence, (w, h), interpolation=cv2.INTER_NEAREST))
+    return (np.asarray(cv2.resize(classes, (w, h), interpolation=cv2.INTER_NEAREST), np.uint8),
+            np.asarray(cv2.resize(confidence, (w, h), interpolation=cv2.INTER_NEAREST), np.float32))
 
 
 def decide(scores: NDArray[np.float32],

@@ -12,8 +12,9 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 
 from common.errors import ConfigError
+from common.keys import CHUNK_CHARS
 
-_SPEC = re.compile(r"^(?P<stream>[A-Za-z0-9_\-.]+)@(?P<t0>\d+(?:\.\d*)?)s?-(?P<t1>\d+(?:\.\d*)?)s?$")
+_SPEC = re.compile(rf"^(?P<stream>{CHUNK_CHARS})@(?P<t0>\d+(?:\.\d*)?)s?-(?P<t1>\d+(?:\.\d*)?)s?$")
 
 
 @dataclass(frozen=True)

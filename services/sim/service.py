@@ -100,7 +100,7 @@ class Publishers:
 
     def close(self) -> None:
         for pub in self.pubs.values():
-            pub.undeclare()  # type: ignore[no-untyped-call]
+            pub.undeclare()
 
 
 def _jobs(rig: Rig, pubs: Publishers, p: SimParams, t0: float) -> list[Job]:

@@ -11,11 +11,12 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, computed_field, model_validator
 
 from common.errors import ConfigError
+from common.keys import CHUNK_PATTERN
 from common.settings import ServiceSettings
 from services.sim.faults import Faults, stream_names
 from services.sim.terrain import course_geometry
 
-_NAME = r"^[A-Za-z0-9_\-.]+$"
+_NAME = CHUNK_PATTERN
 CameraName = Literal["front", "right", "rear", "left"]
 #: Yaw of each camera mount about the base's z axis [deg] (the paper's vehicle: front, right, rear).
 MOUNT_YAW_DEG: dict[str, float] = {"front": 0.0, "right": -90.0, "rear": 180.0, "left": 90.0}

@@ -28,8 +28,8 @@ from numpy.typing import NDArray
 from common.geometry import GridGeometry
 from common.kernels.projection import disparity_to_depth
 from common.kernels.stereo import sgbm_disparity
-from services.mapper.pipeline import map_scans
 from tools import mapping as offline
+from tools.mapping import map_scans
 from tools.readers import Scan, read_scans
 
 log = logging.getLogger(__name__)

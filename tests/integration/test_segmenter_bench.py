@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from tools.bench.mapper import main
+from tools.bench import main
 
 
 @pytest.mark.slow

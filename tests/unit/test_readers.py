@@ -1,4 +1,4 @@
-"""Recorded-data readers (services/mapper/readers.py, services/mapper/formats/): every format on real points.
+"""Recorded-data readers (tools/readers/): every format on real points.
 
 Fixtures in tests/data/real/ (sources in its README): the real VLP-16 revolution as raw packets, as a
 pcap from our writer and as PCD files written by PCL 1.13 (binary, binary_compressed), and the laspy

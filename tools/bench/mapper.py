@@ -4,6 +4,7 @@ per-point reference filter (medians in ms unless named otherwise)."""
 from __future__ import annotations
 
 import math
+from functools import partial
 
 import numpy as np
 from numpy.typing import NDArray
@@ -67,7 +68,7 @@ def bench_mapper(repeat: int = 30, big_points: int = 1_000_000) -> dict[str, flo
     fig["points_per_s_millions"] = len(big) / fig["cloud_big_integrate_ms"] / 1e3
     for n in (200, 1000):
         elev = _terrain(n, rng)
-        fig[f"features_{n}x{n}_ms"] = median(timed(lambda e=elev: compute_features(e, 0.05), repeat))
+        fig[f"features_{n}x{n}_ms"] = median(timed(partial(compute_features, elev, 0.05), repeat))
     return fig
 
 

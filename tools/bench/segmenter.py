@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from functools import partial
 from typing import Final
 
 import cv2
@@ -78,9 +79,9 @@ def run(quick: bool = False) -> dict[str, float]:
     fig: dict[str, float] = {}
     for h, w in SIZES:
         slots = SlotSet.load(at_size(specs, (h, w)), threads=params.threads)
-        rgb = cv2.resize(images[0], (w, h), interpolation=cv2.INTER_LINEAR)
+        rgb = np.asarray(cv2.resize(images[0], (w, h), interpolation=cv2.INTER_LINEAR), np.uint8)
         for tier in TIERS:  # NaN: the tier has no usable slot
-            fig[f"{tier}_{h}x{w}_ms"] = _median_ms(lambda t=tier, s=slots, x=rgb: s.predict(t, x), repeat) \
+            fig[f"{tier}_{h}x{w}_ms"] = _median_ms(partial(slots.predict, tier, rgb), repeat) \
                 if tier in slots.slots else float("nan")
     seg = FrameSegmenter(SlotSet.load(specs, threads=params.threads), SegmenterTunables())
     seq, seq_dens = sequence(images, dens, 2 if quick else 6)

@@ -96,7 +96,7 @@ def cpu_share(seconds: float, warmup_s: float = 3.0) -> dict[str, object]:
         finally:
             proc.terminate()
             proc.wait(timeout=10)
-            sub.undeclare()  # type: ignore[no-untyped-call]
+            sub.undeclare()
     share = (c1 - c0) / os.sysconf("SC_CLK_TCK") / (t1 - t0)
     return {"cpu_share_of_one_core": round(share, 3), "seconds": round(t1 - t0, 2), "rates_hz": rates}
 

@@ -83,6 +83,7 @@ def _listen(router: str, seed: int, duration_s: float) -> dict[str, object]:
         for s in listener.subs:
             s.undeclare()
     out = acc.summary()
-    out["layers_seen"] = sorted(m.layers) if m is not None else []
-    assert L.T_FUSED in out["layers_seen"]
+    seen = sorted(m.layers) if m is not None else []
+    assert L.T_FUSED in seen
+    out["layers_seen"] = seen
     return out

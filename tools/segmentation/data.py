@@ -80,8 +80,7 @@ def load(root: Path, split: str | None, limit: int | None = None) -> tuple[list[
 
 def normalise(rgb: NDArray[np.uint8]) -> NDArray[np.float32]:
     """(H, W, 3) uint8 -> (3, H, W) float32, ``(x/255 - MEAN) / STD``."""
-    x = rgb.astype(np.float32) / 255.0
-    x = (x - np.asarray(MEAN, np.float32)) / np.asarray(STD, np.float32)
+    x = (rgb.astype(np.float32) / np.float32(255.0) - np.asarray(MEAN, np.float32)) / np.asarray(STD, np.float32)
     return np.ascontiguousarray(x.transpose(2, 0, 1))
 
 
@@ -116,7 +115,7 @@ class Augment:
         rgb = self._colour(np.ascontiguousarray(rgb), rng)
         if rng.random() < self.blur_p:
             k = int(rng.choice([3, 5]))
-            rgb = cv2.GaussianBlur(rgb, (k, k), 0)
+            rgb = np.asarray(cv2.GaussianBlur(rgb, (k, k), 0), np.uint8)
         if rng.random() < self.noise_p:
             noisy = rgb.astype(np.float32) + rng.normal(0.0, self.noise_sigma, rgb.shape).astype(np.float32)
             rgb = np.clip(noisy, 0, 255).astype(np.uint8)
@@ -126,13 +125,13 @@ class Augment:
                     rng: np.random.Generator) -> tuple[NDArray[np.uint8], NDArray[np.uint8]]:
         s = float(rng.uniform(*self.scale))
         h, w = max(1, round(rgb.shape[0] * s)), max(1, round(rgb.shape[1] * s))
-        rgb = cv2.resize(rgb, (w, h), interpolation=cv2.INTER_LINEAR)
-        lab = cv2.resize(lab, (w, h), interpolation=cv2.INTER_NEAREST)
+        rgb = np.asarray(cv2.resize(rgb, (w, h), interpolation=cv2.INTER_LINEAR), np.uint8)
+        lab = np.asarray(cv2.resize(lab, (w, h), interpolation=cv2.INTER_NEAREST), np.uint8)
         ch, cw = self.size
         if h < ch or w < cw:  # pad: image with 0, labels with "ignore"
             ph, pw = max(0, ch - h), max(0, cw - w)
-            rgb = cv2.copyMakeBorder(rgb, 0, ph, 0, pw, cv2.BORDER_CONSTANT, value=(0, 0, 0))
-            lab = cv2.copyMakeBorder(lab, 0, ph, 0, pw, cv2.BORDER_CONSTANT, value=UNKNOWN)
+            rgb = np.asarray(cv2.copyMakeBorder(rgb, 0, ph, 0, pw, cv2.BORDER_CONSTANT, value=(0, 0, 0)), np.uint8)
+            lab = np.asarray(cv2.copyMakeBorder(lab, 0, ph, 0, pw, cv2.BORDER_CONSTANT, value=UNKNOWN), np.uint8)
             h, w = lab.shape
         y, x = int(rng.integers(0, h - ch + 1)), int(rng.integers(0, w - cw + 1))
         if self.focus and rng.random() < self.focus_p:
@@ -155,4 +154,4 @@ class Augment:
         mean = out.mean()
         out = (out - mean) * (1.0 + rng.uniform(-self.contrast, self.contrast)) + mean
         out *= 1.0 + rng.uniform(-self.brightness, self.brightness)
-        return np.clip(out, 0, 255).astype(np.uint8)
+        return np.asarray(np.clip(out, 0, 255), np.uint8)

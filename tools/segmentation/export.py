@@ -50,8 +50,8 @@ def export_onnx(model: nn.Module, out: Path, size: tuple[int, int], meta: dict[s
 class _Calibration(CalibrationDataReader):
     def __init__(self, images: list[NDArray[np.uint8]], size: tuple[int, int]) -> None:
         h, w = size
-        self._blobs = iter([data.normalise(cv2.resize(im, (w, h), interpolation=cv2.INTER_AREA))[None]
-                            for im in images])
+        small = [np.asarray(cv2.resize(im, (w, h), interpolation=cv2.INTER_AREA), np.uint8) for im in images]
+        self._blobs = iter([data.normalise(im)[None] for im in small])
 
     def get_next(self) -> dict[str, NDArray[np.float32]] | None:
         blob = next(self._blobs, None)

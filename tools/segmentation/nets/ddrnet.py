@@ -108,7 +108,9 @@ class DDRNet23Slim(nn.Module):
         self.layer5 = Bottleneck(8 * p, 8 * p, stride=2)
         self.spp = DAPPM(16 * p, spp_planes, 4 * p)
         self.head = nn.Sequential(_bn_relu_conv(4 * p, head_planes, 3), _bn_relu_conv(head_planes, n_classes, 1))
-        self.head[1][2].bias = nn.Parameter(torch.zeros(n_classes))  # the classifier conv gets a bias
+        classifier = self.head[1]
+        assert isinstance(classifier, nn.Sequential)
+        classifier[2].bias = nn.Parameter(torch.zeros(n_classes))  # the classifier conv gets a bias
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         size = x.shape[-2:]
