@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from enum import IntEnum
-from typing import Final
+from typing import Any, Final
 
 import numpy as np
 from numpy.typing import NDArray
@@ -66,6 +67,17 @@ DEFAULT_SCORES: Final[dict[str, float]] = {
     "very_rough_road": 0.4,
     "low_grass": 0.5,
 }
+
+def by_class(table: Mapping[str, float], dtype: type[np.floating[Any]] = np.float32) -> NDArray[Any]:
+    """A per-class table keyed by class name -> an array indexed by class id (0-12).
+
+    :raises ValueError: a class is missing or a key is not a class name.
+    """
+    missing, unknown = set(NAMES) - set(table), set(table) - set(NAMES)
+    if missing or unknown:
+        raise ValueError(f"class table: missing {sorted(missing)}, unknown {sorted(unknown)}")
+    return np.array([table[n] for n in NAMES], dtype)
+
 
 #: Classes that count towards scene density for the segmenter's model switch.
 DENSE: Final = frozenset(

@@ -14,18 +14,33 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import cached_property
-from typing import NamedTuple
+from typing import Final, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
-from common.classes import COLORS_RGB, TerrainClass
+from common.classes import COLORS_RGB, TerrainClass, by_class
 from services.sim.lidar import RADII
 from services.sim.raycast import F64, cast, rotate
 from services.sim.world import Scene
 
-#: Texture amplitude per class id, as a share of ``texture_levels``.
-TEXTURE_SHARE = np.array([0.0, 1.0, 0.5, 0.6, 0.7, 0.4, 0.8, 0.6, 0.7, 0.5, 0.9, 1.0, 1.0], np.float32)
+#: Texture amplitude per class, as a share of ``texture_levels``.
+TEXTURE_SHARE: Final[dict[str, float]] = {
+    "sky": 0.0,
+    "vegetation": 1.0,
+    "objects": 0.5,
+    "person": 0.6,
+    "pavement": 0.7,
+    "vehicle": 0.4,
+    "mud": 0.8,
+    "house": 0.6,
+    "asphalt_road": 0.7,
+    "smooth_road": 0.5,
+    "rough_road": 0.9,
+    "very_rough_road": 1.0,
+    "low_grass": 1.0,
+}
+_TEXTURE_SHARE = by_class(TEXTURE_SHARE)
 _COLORS = np.asarray(COLORS_RGB, np.float32)
 #: Bisection steps: brackets end below 2.5 mm within 1 m and 6 mm at 5 m, far below the stereo noise
 #: (6 mm at 1 m, 16 cm at 5 m); flat tops are solved exactly anyway.
@@ -98,7 +113,7 @@ def _colors(scene: Scene, cls: NDArray[np.uint8], cell: NDArray[np.intp], faces:
     # on a vertical face the albedo row also steps with height (5 cm bands)
     idx[faces] = (idx[faces] + (face_z * 20.0).astype(np.intp) * _FACE_STRIDE) % albedo.size
     tex = albedo[idx].astype(np.float32)
-    tex *= (TEXTURE_SHARE * np.float32(model.texture_levels / 127.0))[cls]
+    tex *= (_TEXTURE_SHARE * np.float32(model.texture_levels / 127.0))[cls]
     offset = np.rint(tex).astype(np.int16)
     offset[cell < 0] = 0
     if model.pixel_noise_levels:

@@ -5,19 +5,35 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import cached_property
-from typing import NamedTuple
+from typing import Final, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
+from common.classes import by_class
 from services.sim.raycast import F64, cast, radii, rotate
 from services.sim.world import Scene
 
 #: Profile radii of the horizon search [m]: 2 cm steps to 2 m, then 1 % of the range, to 24 m (the course
 #: diagonal is 23.3 m); beyond, the ground is the plane z = 0.
 RADII = radii(0.1, 24.0, 0.02, 0.01)
-#: Return strength per class id [0-255], a rough reflectivity.
-REFLECTIVITY = np.array([0, 40, 120, 60, 90, 150, 15, 100, 25, 70, 45, 55, 35], np.float32)
+#: Return strength per class [0-255], a rough reflectivity.
+REFLECTIVITY: Final[dict[str, float]] = {
+    "sky": 0.0,
+    "vegetation": 40.0,
+    "objects": 120.0,
+    "person": 60.0,
+    "pavement": 90.0,
+    "vehicle": 150.0,
+    "mud": 15.0,
+    "house": 100.0,
+    "asphalt_road": 25.0,
+    "smooth_road": 70.0,
+    "rough_road": 45.0,
+    "very_rough_road": 55.0,
+    "low_grass": 35.0,
+}
+_REFLECTIVITY = by_class(REFLECTIVITY)
 
 
 @dataclass(frozen=True)
@@ -66,6 +82,6 @@ def lidar_scan(scene: Scene, T_odom_sensor: F64, lidar: Vlp16, rng: np.random.Ge
     ok = np.flatnonzero(np.isfinite(hits.t))
     r = hits.t[ok] + rng.normal(0.0, lidar.range_sigma_m, len(ok))
     cls = scene.field.classes.ravel()[hits.cell[ok]]
-    intensity = REFLECTIVITY[cls] * rng.uniform(0.9, 1.1, len(ok)).astype(np.float32)
+    intensity = _REFLECTIVITY[cls] * rng.uniform(0.9, 1.1, len(ok)).astype(np.float32)
     ring = (ok % lidar.n_beams).astype(np.uint8)
     return Scan((rays[ok] * r[:, None]).astype(np.float32), intensity.astype(np.float32), ring)

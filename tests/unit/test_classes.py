@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from common.classes import (
     COLORS_RGB,
@@ -42,3 +43,15 @@ def test_density_counts_dense_classes_over_known_pixels() -> None:
     assert density(img) == 35 / 90
     assert density(np.full((4, 4), UNKNOWN, np.uint8)) == 0.0
     assert {TerrainClass(c).name for c in DENSE} == {"VEGETATION", "OBJECTS", "PERSON", "VEHICLE", "MUD", "HOUSE"}
+
+
+def test_class_tables_keyed_by_name_become_id_indexed_arrays() -> None:
+    from common.classes import NAMES, by_class
+
+    table = {n: float(i) for i, n in enumerate(reversed(NAMES))}
+    a = by_class(table)
+    assert a.dtype == np.float32 and a.shape == (13,) and a[0] == 12.0 and a[12] == 0.0
+    with pytest.raises(ValueError, match="missing"):
+        by_class({n: 0.0 for n in NAMES[:-1]})
+    with pytest.raises(ValueError, match="unknown"):
+        by_class({**table, "lava": 0.0})
