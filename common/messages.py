@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Literal, TypeVar
+from typing import Any, ClassVar, Literal, TypeVar, get_args
 
 import msgpack
 import numpy as np
@@ -24,6 +24,9 @@ F32 = frozenset({"<f4"})
 FLOAT = frozenset({"<f4", "<f8"})
 U8 = frozenset({"|u1"})
 LAYER_DTYPES = frozenset({"<f4", "<f8", "|u1", "<u2", "<u4", "<i4"})
+
+#: A service's health status, worst last: the one definition (the kit and the REST APIs import it).
+Status = Literal["ok", "degraded", "down"]
 
 Dim = int | str | None
 Shape = tuple[Dim, ...]
@@ -173,7 +176,7 @@ class Health(Message):
     stamp_ns: int
     frame_id: str
     service: str = _val("str")
-    status: Literal["ok", "degraded", "down"] = _val("str", "ok", "degraded", "down")
+    status: Status = _val("str", *get_args(Status))
     sensors: dict[str, dict[str, Any]] = _val("dict")
     counters: dict[str, int] = _val("dict")
     config_version: int = _val("int")

@@ -10,7 +10,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import AsyncIterator, Awaitable, Callable
+from collections.abc import AsyncIterator, Awaitable, Callable, Iterator, Sequence
 from contextlib import asynccontextmanager
 from typing import Any, Literal
 
@@ -18,18 +18,17 @@ import uvicorn
 import zenoh
 from fastapi import APIRouter, FastAPI, Request, Response
 from fastapi.routing import APIRoute
-from pydantic import BaseModel
-from starlette.routing import Match
+from pydantic import BaseModel, Field
+from starlette.routing import BaseRoute, Match
 
 from common import keys
 from common.errors import TerrainError
 from common.messages import Health, encode
+from common.messages import Status as Status  # re-exported: the services import it from the kit
 from common.settings import HttpSettings, ServiceSettings
 from common.transport import MSGPACK, open_session, publisher, queryable, token
 
 log = logging.getLogger(__name__)
-
-Status = Literal["ok", "degraded", "down"]
 
 
 class Counters:
@@ -196,40 +195,58 @@ class Service:
             self._stop.wait(self.settings.health_period_s)
 
 
+#: A value of ``Health.info``: a small scalar, or a name -> number table (the mapper's ``sources``).
+InfoValue = str | int | float | bool | dict[str, int] | None
+
+
+class SensorState(BaseModel):
+    """One input stream of a health report: its age and whether it is fresh."""
+
+    age_s: float | None = Field(description="time since the last valid message [s]; null if none yet")
+    state: Literal["ok", "stale"]
+
+
 class HealthResponse(BaseModel):
     """A service's health as JSON (the Health message without its header)."""
 
     service: str
     status: Status
-    sensors: dict[str, dict[str, Any]]
+    sensors: dict[str, SensorState]
     counters: dict[str, int]
     config_version: int
     detail: str
-    info: dict[str, Any] | None = None
+    info: dict[str, InfoValue] | None = None
+
+
+class Ready(BaseModel):
+    """Whether the process has started its service."""
+
+    ready: bool
 
 
 def health_json(h: Health) -> HealthResponse:
+    """The JSON view of a Health message; raises pydantic.ValidationError if its sensors or info do not fit."""
     return HealthResponse(service=h.service, status=h.status, sensors=h.sensors, counters=h.counters,
                           config_version=h.config_version, detail=h.detail, info=h.info)
 
 
-def health_router() -> APIRouter:
-    """``GET /health`` of this process (503 when down) and ``GET /ready``."""
-    router = APIRouter()
+health_router = APIRouter(tags=["health"])
 
-    @router.get("/health", response_model=HealthResponse, tags=["health"])
-    def get_health(request: Request, response: Response) -> HealthResponse:
-        service: Service = request.app.state.service
-        h = health_json(service.health())
-        if h.status == "down":
-            response.status_code = 503
-        return h
 
-    @router.get("/ready", tags=["health"])
-    def ready(request: Request) -> dict[str, bool]:
-        return {"ready": getattr(request.app.state, "service", None) is not None}
+@health_router.get("/health", response_model=HealthResponse)
+def get_health(request: Request, response: Response) -> HealthResponse:
+    """This process's own health; the status code is 503 while the service is down."""
+    service: Service = request.app.state.service
+    h = health_json(service.health())
+    if h.status == "down":
+        response.status_code = 503
+    return h
 
-    return router
+
+@health_router.get("/ready")
+def ready(request: Request) -> Ready:
+    """Whether this process has started its service."""
+    return Ready(ready=getattr(request.app.state, "service", None) is not None)
 
 
 ServiceFactory = Callable[[zenoh.Session], Service]
@@ -258,7 +275,7 @@ def create_app(factory: ServiceFactory, settings: ServiceSettings, title: str,
     app = FastAPI(title=title, version="0.1.0", lifespan=lifespan)
     app.middleware("http")(_allow_header)
     if own_health:
-        app.include_router(health_router())
+        app.include_router(health_router)
     for r in routers:
         app.include_router(r)
     return app
@@ -269,12 +286,22 @@ async def _allow_header(request: Request, call_next: Callable[[Request], Awaitab
     response = await call_next(request)
     if response.status_code == 405:
         methods: set[str] = set()
-        for route in request.app.router.routes:
+        for route in _api_routes(request.app.router.routes):
             match, _ = route.matches({**request.scope, "method": "GET"})
-            if match != Match.NONE and isinstance(route, APIRoute):
-                methods |= route.methods
+            if match != Match.NONE:
+                methods |= route.methods or set()
         response.headers["allow"] = ", ".join(sorted(methods))
     return response
+
+
+def _api_routes(routes: Sequence[BaseRoute]) -> Iterator[APIRoute]:
+    """Every APIRoute, also those of included routers (which newer FastAPI versions wrap)."""
+    for route in routes:
+        if isinstance(route, APIRoute):
+            yield route
+        inner = getattr(route, "original_router", None) or getattr(route, "router", None)
+        if inner is not None and hasattr(inner, "routes"):
+            yield from _api_routes(inner.routes)
 
 
 LOG_FORMAT = "%(asctime)s %(levelname)s %(name)s: %(message)s"

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import zenoh
+from pydantic import ValidationError
 
 from common import keys
 from common.errors import TerrainError
@@ -17,6 +18,7 @@ from common.settings import Tunables
 from common.transport import MSGPACK, LatestInbox, publisher, queryable
 from services.fuser.config_store import ConfigStore
 from services.fuser.fusion import Fusion, check_elevation
+from services.fuser.schemas import ServiceHealth
 from services.fuser.settings import FuserSettings
 from services.mapserve import LatestMap
 from services.runtime import Service, Status
@@ -125,24 +127,33 @@ class Fuser(Service):
             return "degraded", "all cameras stale: t_fused = t_geometric"
         return "ok", ""
 
-    def fleet(self) -> dict[str, dict[str, Any]]:
-        """Latest health of every service (this one computed now); silent services are ``down``."""
+    def fleet(self) -> dict[str, ServiceHealth]:
+        """Latest health of every service (this one computed now); silent services are ``down``, and so are
+        those whose health does not fit the REST schema (sensors, info), with a detail that says so."""
         now = time.monotonic()
-        out: dict[str, dict[str, Any]] = {}
+        out: dict[str, ServiceHealth] = {}
         for name in keys.SERVICES:
             if name == self.name:
                 h, age = self.health(), 0.0
             elif name in self.peers:
                 h, age = self.peers[name].health, now - self.peers[name].t_recv
             else:
-                out[name] = {"service": name, "status": "down", "detail": "never heard from"}
+                out[name] = ServiceHealth(service=name, status="down", detail="never heard from")
                 continue
-            d = {k: getattr(h, k) for k in ("service", "status", "sensors", "counters", "config_version",
-                                             "detail", "info")}
-            d["age_s"] = round(age, 3)
+            try:
+                entry = ServiceHealth(service=h.service, status=h.status, sensors=h.sensors, counters=h.counters,
+                                      config_version=h.config_version, detail=h.detail, info=h.info,
+                                      age_s=round(age, 3))
+            except ValidationError as e:
+                errors = e.errors(include_url=False, include_input=False)
+                where = ".".join(str(p) for p in errors[0]["loc"])
+                more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
+                log.debug("health of %s does not validate: %s", name, e)
+                entry = ServiceHealth(service=name, status="down", age_s=round(age, 3),
+                                      detail=f"health is invalid: {where}: {errors[0]['msg']}{more}")
             if age > self.fs.fuser.service_timeout_s:
-                d["status"], d["detail"] = "down", f"silent for {age:.1f} s"
-            out[name] = d
+                entry = entry.model_copy(update={"status": "down", "detail": f"silent for {age:.1f} s"})
+            out[name] = entry
         return out
 
     def stop(self) -> None:

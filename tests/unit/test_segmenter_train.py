@@ -65,8 +65,13 @@ def test_int8_qdq_model_loads_and_mostly_agrees(tmp_path: Path) -> None:
     q = quantize_int8(f, tmp_path / "int8.onnx", [image(64, 96, s) for s in range(4)], (64, 96), {"tta.arch": "x"})
     m = SegmentationModel(q, mean=MEAN, std=STD)
     assert m.metadata["tta.quantization"].startswith("int8")
-    fp32 = SegmentationModel(f, mean=MEAN, std=STD).predict(image(64, 96, 9)).classes
-    assert float(np.mean(m.predict(image(64, 96, 9)).classes == fp32)) > 0.5  # random weights: loose bound
+    # Random weights give near-ties between classes (argmax margins ~1e-3), so compare the scores, not the
+    # argmax: int8 must follow the fp32 network's output closely.
+    rgb = image(64, 96, 9)
+    fp32, int8 = SegmentationModel(f, mean=MEAN, std=STD).scores(rgb), m.scores(rgb)
+    assert fp32.shape == int8.shape == (N_CLASSES, 64, 96)
+    assert float(np.corrcoef(fp32.ravel(), int8.ravel())[0, 1]) > 0.98
+    assert float(np.mean(np.abs(fp32 - int8))) < 0.1 * float(np.std(fp32))
 
 
 def test_train_segmenter_command_end_to_end(tmp_path: Path) -> None:

@@ -1,0 +1,1 @@
+"""The fuser's REST routes, one module per concern; :mod:`services.fuser.api` assembles them."""
