@@ -170,3 +170,32 @@ def test_relative_and_submodule_imports_resolve() -> None:
     mods = {"tools.readers": "from . import las\nfrom .scan import Scan\n", "tools.readers.las": "",
             "tools.readers.scan": ""}
     assert set(imports("tools.readers", mods["tools.readers"], mods)) == {"tools.readers.las", "tools.readers.scan"}
+
+
+CORES = ("services.mapper.core", "services.segmenter.core", "services.fuser.fusion")
+IO_PACKAGES = {"zenoh", "fastapi", "starlette", "uvicorn", "httpx"}
+
+
+def third_party(source: str) -> set[str]:
+    out: set[str] = set()
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            out.update(a.name.split(".")[0] for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            out.add(node.module.split(".")[0])
+    return out
+
+
+@pytest.mark.parametrize("core", CORES)
+def test_the_cores_do_no_io(core: str) -> None:
+    """A core and everything of ours it imports, transitively, import no transport or web package."""
+    modules = read_tree(REPO)
+    seen, todo = set(), [core]
+    while todo:
+        m = todo.pop()
+        if m not in seen:
+            seen.add(m)
+            todo.extend(imports(m, modules[m], modules))
+    io = {m: sorted(third_party(modules[m]) & IO_PACKAGES) for m in sorted(seen)}
+    assert {m: p for m, p in io.items() if p} == {}
+    assert "common.transport" not in seen

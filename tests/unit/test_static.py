@@ -1,4 +1,5 @@
-"""Static checks as tests: ruff on the tree (no print, no bare except, bugbear) and mypy --strict on common/."""
+"""Static checks as tests: ruff on the tree (no print, no bare except, bugbear) and mypy --strict on
+common/, services/, tools/ and tta/ (the packages pyproject.toml names)."""
 
 from __future__ import annotations
 
@@ -28,7 +29,7 @@ def test_ruff_finds_nothing() -> None:
     assert out.returncode == 0, out.stdout + out.stderr
 
 
-def test_common_is_strictly_typed() -> None:
+def test_the_packages_are_strictly_typed() -> None:
     out = subprocess.run([tool("mypy"), "--cache-dir", str(REPO / ".mypy_cache")], cwd=REPO,
                          capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stdout + out.stderr
