@@ -177,11 +177,11 @@ class Health(Message):
     frame_id: str
     service: str = _val("str")
     status: Status = _val("str", *get_args(Status))
-    sensors: dict[str, dict[str, Any]] = _val("dict")
-    counters: dict[str, int] = _val("dict")
+    sensors: dict[str, dict[str, Any]] = _val("sensors")
+    counters: dict[str, int] = _val("counters")
     config_version: int = _val("int")
     detail: str = _val("str", default="")
-    info: dict[str, Any] | None = _val("dict", optional=True)
+    info: dict[str, Any] | None = _val("info", optional=True)
 
 
 @dataclass(frozen=True, eq=False)
@@ -272,11 +272,43 @@ def _decode_scalar(name: str, spec: ScalarSpec, v: Any) -> Any:
                 or not all(math.isfinite(x) for x in v) or (k == "shape2" and min(v) < 1)):
             raise DecodeError(name, "[x, y] finite" if k == "xy" else "[nx, ny] positive ints", v, "type")
         return (float(v[0]), float(v[1])) if k == "xy" else (int(v[0]), int(v[1]))
-    if k in ("dict", "layers"):
+    if k in ("dict", "layers", "counters", "sensors", "info"):
         if not isinstance(v, dict) or not all(isinstance(key, str) for key in v):
             raise DecodeError(name, "map with string keys", type(v).__name__, "type")
+        bad = next((key for key, x in v.items() if not _VALUE_CHECKS.get(k, _anything)(x)), None)
+        if bad is not None:
+            raise DecodeError(f"{name}.{bad}", _VALUE_WANTED[k], v[bad], "type")
         return v
     raise AssertionError(f"unknown spec kind {k}")
+
+
+def _anything(x: object) -> bool:
+    return True
+
+
+def _is_int64(x: object) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool) and -(1 << 63) <= x < (1 << 63)
+
+
+def _is_sensor_state(x: object) -> bool:
+    if not isinstance(x, dict) or set(x) != {"age_s", "state"} or x["state"] not in ("ok", "stale"):
+        return False
+    age = x["age_s"]
+    return age is None or (isinstance(age, int | float) and not isinstance(age, bool) and math.isfinite(age))
+
+
+def _is_info_value(x: object) -> bool:
+    if x is None or isinstance(x, str | bool) or _is_int64(x):
+        return True
+    if isinstance(x, float):
+        return math.isfinite(x)
+    return isinstance(x, dict) and all(isinstance(a, str) and _is_int64(b) for a, b in x.items())
+
+
+#: Value checks of the typed maps of Health (counters, sensor states, info scalars).
+_VALUE_CHECKS = {"counters": _is_int64, "sensors": _is_sensor_state, "info": _is_info_value}
+_VALUE_WANTED = {"counters": "int64", "sensors": "{age_s: finite number | null, state: ok | stale}",
+                 "info": "str, finite number, bool, null or {str: int}"}
 
 
 def from_dict(m: object, cls: type[M]) -> M:
@@ -313,8 +345,15 @@ def unpack(payload: bytes | bytearray | memoryview) -> object:
 
 
 def decode(payload: bytes | bytearray | memoryview, cls: type[M]) -> M:
-    """Deserialise and check one payload as ``cls``; raises DecodeError."""
-    return from_dict(unpack(payload), cls)
+    """Deserialise and check one payload as ``cls``; raises DecodeError, and only DecodeError, for any
+    input (an unforeseen failure deep in a check is reported as kind ``invalid``)."""
+    m = unpack(payload)
+    try:
+        return from_dict(m, cls)
+    except DecodeError:
+        raise
+    except (TypeError, ValueError, KeyError, IndexError, OverflowError, MemoryError) as e:
+        raise DecodeError(cls.SCHEMA, "a well-formed message", f"{type(e).__name__}: {e}", "invalid") from None
 
 
 def decode_any(payload: bytes | bytearray | memoryview) -> Message:
@@ -324,4 +363,9 @@ def decode_any(payload: bytes | bytearray | memoryview) -> Message:
     cls = MESSAGE_TYPES.get(schema[4:]) if isinstance(schema, str) and schema.startswith("tta/") else None
     if cls is None:
         raise DecodeError("schema", sorted("tta/" + s for s in MESSAGE_TYPES), schema, "schema")
-    return from_dict(m, cls)
+    try:
+        return from_dict(m, cls)
+    except DecodeError:
+        raise
+    except (TypeError, ValueError, KeyError, IndexError, OverflowError, MemoryError) as e:
+        raise DecodeError(cls.SCHEMA, "a well-formed message", f"{type(e).__name__}: {e}", "invalid") from None

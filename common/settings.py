@@ -181,5 +181,7 @@ class ServiceSettings(BaseSettings):
     log_level: LogLevel = Field("info", description="logging level of the process")
     zenoh: ZenohSettings = ZenohSettings()
     stale_after_s: float = Field(0.5, gt=0.0, description="a stream is stale after this long without data [s]")
-    health_period_s: float = Field(1.0, gt=0.0, description="health publication period [s]")
+    health_period_s: float = Field(1.0, gt=0.0, le=60.0, description="health publication period [s]")
+    watchdog_s: float = Field(5.0, gt=0.0, le=3600.0, description="a worker loop that has not turned for this "
+                              "long makes the service report down (HTTP /health 503) [s]")
 

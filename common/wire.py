@@ -5,6 +5,7 @@ An array travels as ``{"dtype": "<f4", "shape": [..], "data": <bin>}``, little-e
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -15,6 +16,9 @@ from common.errors import DecodeError
 VERSION = 1
 SCHEMA_PREFIX = "tta/"
 
+#: Largest rank and size of one array dimension accepted on the wire (beyond any sensor or map).
+MAX_RANK = 4
+MAX_DIM = 1 << 31
 #: dtypes that may appear on the wire (little-endian or byte-order free).
 WIRE_DTYPES = frozenset({"|u1", "|i1", "<u2", "<i2", "<u4", "<i4", "<u8", "<i8", "<f2", "<f4", "<f8", "|b1"})
 
@@ -42,15 +46,16 @@ def unpack_array(field: str, d: object, dtypes: frozenset[str] | tuple[str, ...]
     dt, shp, data = d["dtype"], d["shape"], d["data"]
     if not isinstance(dt, str) or dt not in dtypes:
         raise DecodeError(field + ".dtype", f"one of {sorted(dtypes)}", dt, "dtype")
-    if not isinstance(shp, list | tuple) or not all(isinstance(n, int) and n >= 0 for n in shp):
-        raise DecodeError(field + ".shape", "list of non-negative ints", shp, "shape")
+    if (not isinstance(shp, list | tuple) or len(shp) > MAX_RANK
+            or not all(isinstance(n, int) and not isinstance(n, bool) and 0 <= n <= MAX_DIM for n in shp)):
+        raise DecodeError(field + ".shape", f"list of at most {MAX_RANK} ints in [0, {MAX_DIM}]", shp, "shape")
     if shape is not None and (len(shp) != len(shape)
                               or any(e is not None and e != n for e, n in zip(shape, shp, strict=True))):
         raise DecodeError(field + ".shape", list(shape), list(shp), "shape")
     if not isinstance(data, bytes | bytearray | memoryview):
         raise DecodeError(field + ".data", "bin", type(data).__name__, "layout")
     dtype = np.dtype(dt)
-    expected = int(np.prod(shp, dtype=np.int64)) * dtype.itemsize
+    expected = math.prod(shp) * dtype.itemsize  # Python ints: a huge shape cannot wrap around
     if len(data) != expected:
         raise DecodeError(field + ".data", f"{expected} bytes for {dt} {list(shp)}", f"{len(data)} bytes", "length")
     return np.frombuffer(data, dtype=dtype).reshape(shp)

@@ -12,7 +12,7 @@ import threading
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable, Iterator, Sequence
 from contextlib import asynccontextmanager
-from typing import Any, Literal
+from typing import Any, Literal, TypeVar
 
 import uvicorn
 import zenoh
@@ -22,13 +22,14 @@ from pydantic import BaseModel, Field
 from starlette.routing import BaseRoute, Match
 
 from common import keys
-from common.errors import TerrainError
+from common.errors import InvalidInput, TerrainError
 from common.messages import Health, encode
 from common.messages import Status as Status  # re-exported: the services import it from the kit
 from common.settings import HttpSettings, ServiceSettings
-from common.transport import MSGPACK, open_session, publisher, queryable, token
+from common.transport import MSGPACK, Received, open_session, publisher, queryable, token
 
 log = logging.getLogger(__name__)
+R = TypeVar("R")
 
 
 class Counters:
@@ -110,6 +111,28 @@ class RejectLog:
         if n == 1 or n % 100 == 0:
             log.warning("%s rejected a message on %s (%s, %d so far): %s", self._service, key, kind, n, err)
 
+    def internal(self, key: str, err: BaseException) -> None:
+        """An unexpected exception while handling a message: counted as ``rejected.internal`` (and by the
+        error's type), logged with its traceback the first time (then every 100th); the worker goes on."""
+        kind = type(err).__name__
+        self._counters.inc("rejected")
+        self._counters.inc("rejected.internal")
+        name = f"rejected.internal.{kind}"
+        self._counters.inc(name)
+        n = self._counters.get(name)
+        if n == 1 or n % 100 == 0:
+            log.error("%s: unexpected %s handling a message on %s (%d so far)", self._service, kind, key, n,
+                      exc_info=err)
+
+
+def check_name(name: str, what: str) -> str:
+    """``name`` if it may stand as a key chunk (sensor and camera names become keys and stream names);
+    :raises InvalidInput: otherwise (``kind`` ``name``)."""
+    try:
+        return keys.chunk(name, what)
+    except ValueError as e:
+        raise InvalidInput(what, str(e), "name") from None
+
 
 class Service:
     """A service's processing loop on its own thread, with health published on Zenoh.
@@ -131,6 +154,7 @@ class Service:
         self.wake = threading.Event()
         self.config_version = 0
         self.info: dict[str, Any] = {}
+        self.beat_s = time.monotonic()  # the worker loop's last turn (the watchdog reads it)
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
 
@@ -143,9 +167,32 @@ class Service:
         """(status, detail) for health."""
         return "ok", ""
 
+    # --- the boundary ---------------------------------------------------------------------------
+    def handle(self, item: Received, fn: Callable[[Received], R], default: R) -> R:
+        """Run ``fn(item)`` for one message inside the boundary no message can cross: a TerrainError is
+        a rejection by kind, anything else ``rejected.internal``; ``default`` is returned then, and the
+        worker goes on with the next message."""
+        try:
+            return fn(item)
+        except TerrainError as e:
+            self.reject(item.key, e)
+        except Exception as e:  # the boundary: a bug met by one message must not stop the service
+            self.reject.internal(item.key, e)
+        return default
+
+    def stalled_s(self, now: float | None = None) -> float:
+        """How long the worker loop has not turned [s] (0 while it keeps turning)."""
+        age = (time.monotonic() if now is None else now) - self.beat_s
+        return age if age > self.settings.watchdog_s else 0.0
+
     # --- health ---------------------------------------------------------------------------------
     def health(self) -> Health:
-        status, detail = self.status()
+        stalled = self.stalled_s()
+        status: Status
+        if stalled:
+            status, detail = "down", f"worker stalled for {stalled:.1f} s"
+        else:
+            status, detail = self.status()
         return Health(stamp_ns=time.time_ns(), frame_id="", service=self.name, status=status,
                       sensors=self.streams.report(), counters=self.counters.snapshot(),
                       config_version=self.config_version, detail=detail, info=dict(self.info))
@@ -180,11 +227,15 @@ class Service:
 
     def _loop(self) -> None:
         while not self._stop.is_set():
+            self.beat_s = time.monotonic()
             self.wake.wait(self.idle_wait_s)
             self.wake.clear()
             if self._stop.is_set():
                 break
-            self.step()
+            try:
+                self.step()
+            except Exception as e:  # last resort: a step that failed outside a message's boundary
+                self.reject.internal("(step)", e)
 
     def _health_loop(self) -> None:
         while not self._stop.is_set():

@@ -71,6 +71,9 @@ def sgbm_disparity(left: NDArray[Any], right: NDArray[Any], num_disparities: int
         raise InvalidInput("block_size", f"expected an odd value >= 1, got {block_size}")
     if mode not in MODES:
         raise InvalidInput("mode", f"expected one of {sorted(MODES)}, got {mode!r}")
+    if gl.shape[1] <= min_disparity + num_disparities or gl.shape[0] < 1:
+        raise InvalidInput("left", f"{gl.shape[1]} px wide: a search over {num_disparities} disparities from "
+                           f"{min_disparity} needs more than {min_disparity + num_disparities}", "too_small")
     matcher = cv2.StereoSGBM.create(
         minDisparity=min_disparity, numDisparities=num_disparities, blockSize=block_size,
         P1=8 * block_size**2, P2=32 * block_size**2, disp12MaxDiff=disp12_max_diff,

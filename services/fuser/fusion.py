@@ -9,6 +9,7 @@ harness and the benchmarks all run this code.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,7 +17,7 @@ from numpy.typing import NDArray
 
 from common import layers as L
 from common.classes import N_CLASSES, UNKNOWN
-from common.errors import InvalidInput
+from common.errors import GeometryMismatch, InvalidInput
 from common.geometry import GridGeometry, check_rigid, shifted
 from common.gridmap import geometry_of
 from common.kernels import evidence
@@ -25,6 +26,8 @@ from common.kernels.traversability import appearance_score, fuse, geometric_scor
 from common.messages import GridMap, SemanticImage
 from common.settings import AppearanceSettings, Tunables
 
+#: Largest |coordinate| of a map origin [m]: float32 cell centres keep centimetres up to here.
+MAX_COORD_M = 1e6
 #: Layers an elevation map must carry for the fuser to score it.
 REQUIRED_LAYERS = (L.ELEVATION, L.SLOPE_DEG, L.STEP_M, L.ROUGHNESS_M)
 
@@ -124,10 +127,17 @@ class Evidence:
 
 
 def check_elevation(m: GridMap) -> GridMap:
-    """``m`` if it carries every layer of :data:`REQUIRED_LAYERS`; raises InvalidInput naming the missing."""
+    """``m`` if the fuser can score it: every layer of :data:`REQUIRED_LAYERS`, a finite grid of at least
+    3 x 3 cells (one 2 x 2 evidence block). :raises InvalidInput: naming what is wrong."""
     missing = [n for n in REQUIRED_LAYERS if n not in m.layers]
     if missing:
         raise InvalidInput("layers", f"elevation map lacks layers {missing}", "missing_layers")
+    if min(m.shape) < 3 or not all(math.isfinite(v) and abs(v) < MAX_COORD_M for v in m.origin):
+        raise InvalidInput("shape", f"grid {m.shape} at origin {m.origin}: need >= 3 x 3 cells near odom", "geometry")
+    try:
+        blocks_of(geometry_of(m))
+    except GeometryMismatch as e:
+        raise InvalidInput("geometry", str(e), "geometry") from None
     return m
 
 

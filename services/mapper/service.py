@@ -5,17 +5,17 @@ from __future__ import annotations
 
 import logging
 import time
+from functools import partial
 
 import zenoh
 
 from common import keys
-from common.errors import TerrainError
 from common.messages import Image, Odometry, PointCloud, StereoPair, decode
-from common.transport import LatestInbox, publisher, queryable
+from common.transport import LatestInbox, Received, publisher, queryable
 from services.mapper.core import MapBuilder, RangeMessage
 from services.mapper.settings import MapperSettings
 from services.mapserve import LatestMap
-from services.runtime import Service, Status
+from services.runtime import Service, Status, check_name
 
 log = logging.getLogger(__name__)
 
@@ -41,37 +41,31 @@ class Mapper(Service):
 
     def step(self) -> None:
         for item in self.odom_in.take():
-            self._on_odom(item.key, item.payload)
+            self.handle(item, self._on_odom, None)
         changed = 0
         for inbox, kind in ((self.lidar_in, PointCloud), (self.image_in, Image), (self.stereo_in, StereoPair)):
             items = inbox.take()
             if not self.builder.wants(kind):
                 continue
             for item in items:
-                changed += self._on_range(item.key, item.payload, kind)
+                changed += self.handle(item, partial(self._on_range, kind=kind), 0)
         self.counters.set("dropped", self.lidar_in.dropped + self.image_in.dropped + self.stereo_in.dropped)
         if changed:
             self.publish()
 
-    def _on_odom(self, key: str, payload: bytes) -> None:
+    def _on_odom(self, item: Received) -> None:
         self.counters.inc("received")
-        try:
-            moved = self.builder.odometry(decode(payload, Odometry), time.monotonic())
-        except TerrainError as e:
-            self.reject(key, e)
-            return
+        moved = self.builder.odometry(decode(item.payload, Odometry), time.monotonic())
         self.streams.seen("odom")
         if moved:
             self.counters.inc("recentred")
 
-    def _on_range(self, key: str, payload: bytes, kind: type[RangeMessage]) -> int:
+    def _on_range(self, item: Received, kind: type[RangeMessage]) -> int:
         self.counters.inc("received")
         t0 = time.perf_counter()
-        try:
-            done = self.builder.add(decode(payload, kind), time.monotonic())
-        except TerrainError as e:
-            self.reject(key, e)
-            return 0
+        msg = decode(item.payload, kind)
+        check_name(msg.sensor if isinstance(msg, PointCloud) else msg.camera, "sensor")
+        done = self.builder.add(msg, time.monotonic())
         if done is None:
             self.counters.inc("empty_depth")
             return 0

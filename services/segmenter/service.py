@@ -16,8 +16,8 @@ from common import keys
 from common.errors import TerrainError
 from common.messages import Config, Image, decode, encode
 from common.settings import Tunables
-from common.transport import LatestInbox, get_bytes, publisher
-from services.runtime import Service, Status
+from common.transport import LatestInbox, Received, get_bytes, publisher
+from services.runtime import Service, Status, check_name
 from services.segmenter.core import FrameSegmenter, load_slots
 from services.segmenter.settings import TIERS, SegmenterSettings
 from services.segmenter.slots import SlotSet
@@ -52,26 +52,27 @@ class Segmenter(Service):
             self.counters.inc("config_rejected")
             log.warning("ignoring config on %s: %s", key, e)
             return
+        if cfg.version <= self.config_version:  # versions only grow: a replayed or late config is old news
+            self.counters.inc("config_stale")
+            return
         self.core.set_tunables(tunables)
         self.config_version = cfg.version
 
     def step(self) -> None:
         for item in self.config_in.take():
-            self._on_config(item.key, item.payload)
+            self.handle(item, lambda it: self._on_config(it.key, it.payload), None)
         for item in self.image_in.take():
-            self._segment(item.key, item.payload)
+            self.handle(item, self._segment, None)
         self.counters.set("dropped", self.image_in.dropped)
 
-    def _segment(self, key: str, payload: bytes) -> None:
+    def _segment(self, item: Received) -> None:
         self.counters.inc("received")
         if not self.slots.slots:
             self.counters.inc("unsegmented")
             return
-        try:
-            out = self.core.segment(decode(payload, Image), time.monotonic())
-        except TerrainError as e:
-            self.reject(key, e)
-            return
+        img = decode(item.payload, Image)
+        check_name(img.camera, "camera")
+        out = self.core.segment(img, time.monotonic())
         self.streams.seen(f"camera/{out.camera}")
         if out.camera not in self.pubs:
             self.pubs[out.camera] = publisher(self.session, keys.semantic(self.robot, out.camera))

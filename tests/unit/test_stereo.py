@@ -86,3 +86,11 @@ def test_doffs_and_max_depth_apply() -> None:
     assert len(stereo_to_points(left, right, K, B, max_depth_m=1.0, num_disparities=48, block_size=5)) == 0
     with pytest.raises(InvalidInput):
         stereo_to_points(left, right, K, B, max_depth_m=0.0)
+
+
+@pytest.mark.parametrize("width", [1, 16, 64])
+def test_a_pair_narrower_than_the_search_range_is_rejected_not_crashed(width: int) -> None:
+    img = np.zeros((8, width), np.uint8)
+    with pytest.raises(InvalidInput, match="wide"):
+        sgbm_disparity(img, img, num_disparities=64, block_size=5)
+    assert sgbm_disparity(np.zeros((8, 65), np.uint8), np.zeros((8, 65), np.uint8), 64, 5).shape == (8, 65)
