@@ -47,3 +47,7 @@ class ModelError(TerrainError):
     def __init__(self, path: str, detail: str) -> None:
         self.path = path
         super().__init__(f"model {path}: {detail}")
+
+
+class StateWriteError(ConfigError):
+    """Persisted state could not be written (disk full, I/O error, read-only file system); nothing changed."""

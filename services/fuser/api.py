@@ -8,7 +8,7 @@ from fastapi import APIRouter, Depends, FastAPI, Request
 from fastapi.responses import JSONResponse
 from pydantic import ValidationError
 
-from common.errors import ConfigError
+from common.errors import ConfigError, StateWriteError
 from services.fuser.deps import require_read
 from services.fuser.routes import config, dashboard, health, maps, metrics
 
@@ -30,8 +30,15 @@ def config_error(request: Request, exc: ConfigError) -> JSONResponse:
     return JSONResponse({"detail": str(exc)}, status_code=422)
 
 
+def state_write_error(request: Request, exc: StateWriteError) -> JSONResponse:
+    """Tunables that could not be persisted (disk full, I/O error) -> 507; nothing was applied."""
+    return JSONResponse({"detail": str(exc)}, status_code=507)
+
+
 def install_error_handlers(app: FastAPI) -> None:
     """Turn settings errors raised by the service into HTTP errors, in this one place."""
     # the mapping add_exception_handler writes to; unlike that method it is typed for handlers of one class
     app.exception_handlers[ValidationError] = settings_validation_error
     app.exception_handlers[ConfigError] = config_error
+    # a ConfigError too: Starlette looks handlers up along the MRO, so this more specific one wins
+    app.exception_handlers[StateWriteError] = state_write_error

@@ -12,10 +12,10 @@ import zenoh
 from pydantic import ValidationError
 
 from common import keys
-from common.errors import TerrainError
+from common.errors import InvalidInput
 from common.messages import Config, GridMap, Health, SemanticImage, decode, encode
 from common.settings import Tunables
-from common.transport import MSGPACK, LatestInbox, publisher, queryable
+from common.transport import MSGPACK, LatestInbox, Received, publisher, queryable
 from services.fuser.config_store import ConfigStore
 from services.fuser.fusion import Fusion, check_elevation
 from services.fuser.schemas import ServiceHealth
@@ -68,7 +68,12 @@ class Fuser(Service):
         self.config_pub.put(self.config_payload())
 
     def patch_config(self, update: dict[str, Any]) -> tuple[Tunables, int]:
-        """Validate and apply a partial update, publish it, and re-fuse at the next pass."""
+        """Validate a partial update, persist it, apply and publish it, and re-fuse at the next pass.
+
+        Raises:
+            pydantic.ValidationError: the merged tree does not validate; nothing changes or is published.
+            StateWriteError: the state file could not be written; nothing changes or is published.
+        """
         t, v = self.store.patch(update)
         self.config_version = v
         self.publish_config()
@@ -80,36 +85,37 @@ class Fuser(Service):
     def step(self) -> None:
         now = time.monotonic()
         for item in self.health_in.take():
-            try:
-                h = decode(item.payload, Health)
-            except TerrainError as e:
-                self.reject(item.key, e)
-                continue
-            self.peers[h.service] = Peer(h, item.t_recv)
+            self.handle(item, self._on_health, None)
         changed = self._dirty.is_set()
         self._dirty.clear()
         for item in self.sem_in.take():
-            self.counters.inc("received")
-            try:
-                s = decode(item.payload, SemanticImage)
-                self.fusion.add_semantic(s, item.t_recv)
-            except TerrainError as e:
-                self.reject(item.key, e)
-                continue
-            self.streams.seen(f"camera/{s.camera}", item.t_recv)
-            changed = True
+            changed |= self.handle(item, self._on_semantic, False)
         for item in self.elev_in.take():
-            self.counters.inc("received")
-            try:
-                m = check_elevation(decode(item.payload, GridMap))
-            except TerrainError as e:
-                self.reject(item.key, e)
-                continue
-            self.elevation.set(m, item.payload)
-            self.streams.seen("map/elevation", item.t_recv)
-            changed = True
+            changed |= self.handle(item, self._on_elevation, False)
         if changed and self.elevation.get() is not None:
             self.publish_fused(now)
+
+    def _on_health(self, item: Received) -> None:
+        """A peer's health, kept only when it names a known service and came on that service's key."""
+        h = decode(item.payload, Health)
+        if h.service not in keys.SERVICES or item.key != keys.health(self.robot, h.service):
+            raise InvalidInput(item.key, f"health of {h.service!r} on another service's key", "spoofed")
+        if h.service != self.name:
+            self.peers[h.service] = Peer(h, item.t_recv)
+
+    def _on_semantic(self, item: Received) -> bool:
+        self.counters.inc("received")
+        s = decode(item.payload, SemanticImage)
+        self.fusion.add_semantic(s, item.t_recv)
+        self.streams.seen(f"camera/{s.camera}", item.t_recv)
+        return True
+
+    def _on_elevation(self, item: Received) -> bool:
+        self.counters.inc("received")
+        m = check_elevation(decode(item.payload, GridMap))
+        self.elevation.set(m, item.payload)
+        self.streams.seen("map/elevation", item.t_recv)
+        return True
 
     def publish_fused(self, now: float) -> None:
         elev = self.elevation.get()
@@ -121,11 +127,14 @@ class Fuser(Service):
 
     # --- health ---------------------------------------------------------------------------------
     def status(self) -> tuple[Status, str]:
+        """Degraded while the tunables were recovered from a bad state file (until the next PATCH), without a
+        fresh elevation map, or with every camera stale; the detail names each problem."""
+        problems = [self.store.recovered] if self.store.recovered else []
         if not self.streams.fresh("map/elevation"):
-            return "degraded", "no fresh elevation map"
-        if not self.streams.any_fresh("camera/"):
-            return "degraded", "all cameras stale: t_fused = t_geometric"
-        return "ok", ""
+            problems.append("no fresh elevation map")
+        elif not self.streams.any_fresh("camera/"):
+            problems.append("all cameras stale: t_fused = t_geometric")
+        return ("degraded", "; ".join(problems)) if problems else ("ok", "")
 
     def fleet(self) -> dict[str, ServiceHealth]:
         """Latest health of every service (this one computed now); silent services are ``down``, and so are

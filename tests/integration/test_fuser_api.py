@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import errno
+import os
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -15,6 +17,7 @@ from common import keys
 from common import layers as L
 from common.geometry import R_BODY_OPTICAL, GridGeometry, rot_y, translation
 from common.messages import Config, GridMap, Health, SemanticImage, decode, encode
+from common.settings import Tunables
 from common.transport import MSGPACK, get_bytes
 from services.fuser.main import build_app
 from services.fuser.settings import FuserParams, FuserSettings
@@ -251,3 +254,41 @@ def test_read_access_is_configurable(settings: FuserSettings, mode: str, status:
         assert c.get("/config", headers=AUTH).status_code == 200
         wrong = c.get("/health", headers={"Authorization": "Bearer wrong"}).status_code
         assert wrong == (403 if mode == "token" else 200)
+
+
+def test_a_full_disk_during_patch_is_507_and_changes_nothing(api: TestClient, settings: FuserSettings,
+                                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    state = settings.fuser.state_path
+    assert state is not None
+    assert api.patch("/config", json={"traversability": {"step_critical_m": 0.1}}, headers=AUTH).status_code == 200
+    before, on_disk = api.get("/config").json(), state.read_bytes()
+
+    def enospc(fd: int) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(os, "fsync", enospc)
+    r = api.patch("/config", json={"fusion": {"mode": "min"}}, headers=AUTH)
+    assert r.status_code == 507
+    assert "No space left on device" in r.json()["detail"] and "tunables.json" in r.json()["detail"]
+    assert api.get("/config").json() == before
+    assert state.read_bytes() == on_disk
+    monkeypatch.undo()
+    r = api.patch("/config", json={"fusion": {"mode": "min"}}, headers=AUTH)
+    assert r.status_code == 200 and r.json()["version"] == before["version"] + 1
+
+
+@pytest.mark.parametrize("content", [b"", b'{"version": 3, "bo'], ids=["empty", "truncated"])
+def test_a_fuser_on_a_corrupt_state_file_starts_degraded_on_defaults(settings: FuserSettings,
+                                                                     content: bytes) -> None:
+    state = settings.fuser.state_path
+    assert state is not None
+    state.write_bytes(content)
+    with TestClient(build_app(settings)) as c:
+        body = c.get("/config").json()
+        assert body["body"] == Tunables().model_dump(mode="json") and body["version"] == 1
+        fuser = c.get("/health").json()["services"]["fuser"]
+        assert fuser["status"] == "degraded"
+        assert "state file" in fuser["detail"] and str(state) in fuser["detail"]
+        assert state.with_name(state.name + ".corrupt").read_bytes() == content
+        assert c.patch("/config", json={"fusion": {"mode": "min"}}, headers=AUTH).status_code == 200
+        assert "state file" not in c.get("/health").json()["services"]["fuser"]["detail"]

@@ -19,11 +19,17 @@ def get_config(fuser: FuserDep) -> ConfigResponse:
 
 @router.patch("/config", response_model=ConfigResponse, dependencies=[Depends(require_token)],
               responses={400: {"description": "body is not JSON"}, 401: {"description": "no token"},
-                         403: {"description": "wrong token, or writes disabled"}})
+                         403: {"description": "wrong token, or writes disabled"},
+                         507: {"description": "the tunables could not be persisted (disk full, I/O error); "
+                                              "nothing changed"}})
 def patch_config(update: TunablesPatch, fuser: FuserDep) -> ConfigResponse:
-    """Merge a partial update into the tunables, validate the whole tree, publish it and bump the version.
+    """Merge a partial update into the tunables, validate the whole tree, persist it, publish it and bump the
+    version.
 
-    A tree that does not validate changes nothing and is answered 422 naming the offending fields.
+    A tree that does not validate changes nothing and is answered 422 naming the offending fields. A tree
+    that cannot be written to the state file (``StateWriteError``) changes nothing either, the version
+    included, and is answered 507 with ``{"detail": "..."}`` naming the file and the error (mapped in
+    ``services.fuser.api.install_error_handlers``).
     """
     t, v = fuser.patch_config(update.model_dump(exclude_unset=True))
     return ConfigResponse(version=v, body=t)
