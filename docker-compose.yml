@@ -5,6 +5,11 @@
 # Required: TTA_API_TOKEN (the fuser's REST write token). Optional: TTA_ROBOT (key prefix, default
 # "robot"), ZENOH_IMAGE_TAG. The dashboard and API are on http://<vehicle>:8080/. Sensor drivers on
 # the host join the router on tcp/127.0.0.1:7447.
+#
+# Each service's healthcheck asks its own /livez (200 while its worker loop turns, 503 once it has not
+# for TTA_WATCHDOG_S); Docker only marks such a container unhealthy, so the `autoheal` container
+# restarts every container labelled autoheal=true that turns unhealthy (a stuck worker, a frozen
+# process). `restart: unless-stopped` restarts a service that exits.
 name: tta
 
 x-tta-env: &tta-env
@@ -17,6 +22,8 @@ x-tta-service: &tta-service
   build: .
   restart: unless-stopped
   init: true
+  labels:
+    autoheal: "true"
   volumes:
     - ./config:/etc/tta:ro
 
@@ -57,7 +64,7 @@ services:
         condition: service_started
     healthcheck:
       <<: *health-timing
-      test: ["CMD", "python", "-c", "import sys, urllib.request; sys.exit(0 if urllib.request.urlopen('http://127.0.0.1:8080/health', timeout=2).status == 200 else 1)"]
+      test: ["CMD", "python", "-c", "import sys, urllib.request; sys.exit(0 if urllib.request.urlopen('http://127.0.0.1:8080/livez', timeout=2).status == 200 else 1)"]
 
   mapper:
     <<: *tta-service
@@ -72,7 +79,7 @@ services:
         condition: service_healthy
     healthcheck:
       <<: *health-timing
-      test: ["CMD", "python", "-c", "import sys, urllib.request; sys.exit(0 if urllib.request.urlopen('http://127.0.0.1:8081/health', timeout=2).status == 200 else 1)"]
+      test: ["CMD", "python", "-c", "import sys, urllib.request; sys.exit(0 if urllib.request.urlopen('http://127.0.0.1:8081/livez', timeout=2).status == 200 else 1)"]
 
   segmenter:
     <<: *tta-service
@@ -91,7 +98,18 @@ services:
         condition: service_healthy
     healthcheck:
       <<: *health-timing
-      test: ["CMD", "python", "-c", "import sys, urllib.request; sys.exit(0 if urllib.request.urlopen('http://127.0.0.1:8082/health', timeout=2).status == 200 else 1)"]
+      test: ["CMD", "python", "-c", "import sys, urllib.request; sys.exit(0 if urllib.request.urlopen('http://127.0.0.1:8082/livez', timeout=2).status == 200 else 1)"]
+
+  autoheal:
+    # restarts the containers labelled autoheal=true whose healthcheck fails (Docker itself does not)
+    image: willfarrell/autoheal:${AUTOHEAL_IMAGE_TAG:-1.2.0}
+    restart: unless-stopped
+    environment:
+      AUTOHEAL_CONTAINER_LABEL: autoheal
+      AUTOHEAL_INTERVAL: "5"
+      AUTOHEAL_START_PERIOD: "30"
+    volumes:
+      - /var/run/docker.sock:/var/run/docker.sock
 
 volumes:
   tta-state:

@@ -8,18 +8,30 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, FilePath, SecretStr, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from common.classes import DEFAULT_SCORES, NAMES
+from common.errors import ConfigError
 from common.keys import CHUNK_PATTERN
 
 WEIGHT_TOL = 1e-6
 LogLevel = Literal["debug", "info", "warning", "error"]
 
 
+#: Endpoint schemes that run over TLS and so take the ``transport.link.tls`` settings.
+TLS_SCHEMES = ("tls/",)
+
+
 class ZenohSettings(BaseModel):
-    """How a process joins Zenoh. Multicast scouting is off unless asked for; endpoints are explicit."""
+    """How a process joins Zenoh. Multicast scouting is off unless asked for; endpoints are explicit.
+
+    Security is off by default (plain ``tcp/``). TLS: ``tls/`` endpoints, the CA that signed the other
+    side's certificate, and for a listener its own certificate; with ``tls_mtls`` the connecting side
+    presents a certificate too (its common name can name it in the router's access control).
+    User/password: ``user`` with ``password`` or ``password_file`` when connecting; ``users_file``
+    (``user:password`` lines) when listening. Every file must exist when the settings are read.
+    """
 
     model_config = ConfigDict(extra="forbid")
 
@@ -30,6 +42,74 @@ class ZenohSettings(BaseModel):
     gossip: bool = False
     lease_ms: int = Field(3000, ge=500, description="link lease [ms]: how fast a frozen peer is noticed")
     connect_timeout_ms: int = Field(10000, ge=-1, description="client: how long to wait for the router [ms]")
+    tls_root_ca: FilePath | None = Field(
+        None, description="PEM CA that signed the router's certificate (and, with tls_mtls, the clients')")
+    tls_listen_certificate: FilePath | None = Field(None, description="PEM certificate served on tls/ listen endpoints")
+    tls_listen_private_key: FilePath | None = Field(None, description="PEM private key of tls_listen_certificate")
+    tls_connect_certificate: FilePath | None = Field(
+        None, description="PEM client certificate presented when connecting (needs tls_mtls)")
+    tls_connect_private_key: FilePath | None = Field(None, description="PEM private key of tls_connect_certificate")
+    tls_mtls: bool = Field(False, description="mutual TLS: present (connecting) / require (listening) certificates")
+    user: str | None = Field(None, min_length=1, description="user name presented to the router (usrpwd)")
+    password: SecretStr | None = Field(None, description="password of user (env TTA_ZENOH__PASSWORD)")
+    password_file: FilePath | None = Field(None, description="file holding the password of user")
+    users_file: FilePath | None = Field(
+        None, description="listening side: file of user:password lines that connecting sessions must match")
+
+    @model_validator(mode="after")
+    def _security_consistent(self) -> ZenohSettings:
+        def tls(endpoints: list[str]) -> list[str]:
+            return [e for e in endpoints if e.startswith(TLS_SCHEMES)]
+
+        tls_connect, tls_listen = tls(self.connect), tls(self.listen)
+        pairs = (("tls_listen_certificate", "tls_listen_private_key"),
+                 ("tls_connect_certificate", "tls_connect_private_key"))
+        for cert, key in pairs:
+            if (getattr(self, cert) is None) != (getattr(self, key) is None):
+                raise ValueError(f"{cert} and {key} go together: set both or neither")
+        if tls_connect and self.tls_root_ca is None:
+            raise ValueError(f"connect endpoint {tls_connect[0]} uses TLS but tls_root_ca is not set "
+                             "(the CA that signed the router's certificate)")
+        if tls_listen and self.tls_listen_certificate is None:
+            raise ValueError(f"listen endpoint {tls_listen[0]} uses TLS but tls_listen_certificate and "
+                             "tls_listen_private_key are not set")
+        if self.tls_connect_certificate is not None and not self.tls_mtls:
+            raise ValueError("tls_connect_certificate is only presented with mutual TLS: set tls_mtls=true")
+        if self.tls_mtls and tls_connect and self.tls_connect_certificate is None:
+            raise ValueError("tls_mtls with a tls/ connect endpoint needs tls_connect_certificate and "
+                             "tls_connect_private_key")
+        if self.tls_mtls and tls_listen and self.tls_root_ca is None:
+            raise ValueError("tls_mtls with a tls/ listen endpoint needs tls_root_ca to verify the clients' "
+                             "certificates")
+        if self.password is not None and not self.password.get_secret_value():
+            raise ValueError("password is empty")
+        if self.password is not None and self.password_file is not None:
+            raise ValueError("password and password_file are exclusive: set one")
+        has_password = self.password is not None or self.password_file is not None
+        if has_password and self.user is None:
+            raise ValueError("a password (password or password_file) needs a user")
+        if self.user is not None and not has_password:
+            raise ValueError(f"user {self.user!r} needs a password (password or password_file)")
+        if self.users_file is not None and self.mode == "client":
+            raise ValueError("users_file is for a listening router or peer; a client sets user and password")
+        return self
+
+    def usrpwd_password(self) -> str | None:
+        """The password to present, from ``password`` or ``password_file``; None without user/password.
+
+        Raises ConfigError when the password file cannot be read or is empty.
+        """
+        if self.password is not None:
+            return self.password.get_secret_value()
+        if self.password_file is None:
+            return None
+        try:
+            pw = self.password_file.read_text().strip()
+        except OSError as e:
+            raise ConfigError(f"password file {self.password_file}: {e}") from e
+        if not pw:
+            raise ConfigError(f"password file {self.password_file} is empty")
+        return pw
 
 
 class HttpSettings(BaseModel):
@@ -182,6 +262,10 @@ class ServiceSettings(BaseSettings):
     zenoh: ZenohSettings = ZenohSettings()
     stale_after_s: float = Field(0.5, gt=0.0, description="a stream is stale after this long without data [s]")
     health_period_s: float = Field(1.0, gt=0.0, le=60.0, description="health publication period [s]")
+    max_streams: int = Field(64, ge=1, le=4096, description="most named streams (sensors, cameras) a service "
+                             "tracks; messages of further names are rejected")
+    forget_stream_after_s: float = Field(60.0, gt=0.0, le=86400.0, description="a stream silent this long is "
+                                         "forgotten (no longer reported stale) [s]")
     watchdog_s: float = Field(5.0, gt=0.0, le=3600.0, description="a worker loop that has not turned for this "
                               "long makes the service report down (HTTP /health 503) [s]")
 

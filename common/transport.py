@@ -16,7 +16,7 @@ from typing import Any
 
 import zenoh
 
-from common.settings import ZenohSettings
+from common.settings import TLS_SCHEMES, ZenohSettings
 
 log = logging.getLogger(__name__)
 
@@ -25,7 +25,8 @@ PNG = zenoh.Encoding.IMAGE_PNG
 
 
 def zenoh_config(s: ZenohSettings) -> zenoh.Config:
-    """Build a zenoh.Config: explicit endpoints, multicast scouting only when asked for."""
+    """Build a zenoh.Config: explicit endpoints, multicast scouting only when asked for, and the TLS and
+    user/password keys that are set (none by default)."""
     conf: dict[str, Any] = {
         "mode": s.mode,
         "connect": {"endpoints": list(s.connect)},
@@ -40,7 +41,43 @@ def zenoh_config(s: ZenohSettings) -> zenoh.Config:
         conf["connect"]["exit_on_failure"] = False
         if not s.listen:
             conf["listen"]["endpoints"] = ["tcp/127.0.0.1:0"]
+    tls = _tls_section(s)
+    if tls:
+        conf["transport"]["link"]["tls"] = tls
+        if not any(e.startswith(TLS_SCHEMES) for e in [*s.connect, *conf["listen"]["endpoints"]]):
+            # Not refused in the settings: `tta up` sets the endpoints of its children, not its own.
+            log.warning("TLS settings are set but no endpoint uses tls/: this session is not encrypted")
+    usrpwd = _usrpwd_section(s)
+    if usrpwd:
+        conf["transport"]["auth"] = {"usrpwd": usrpwd}
     return zenoh.Config.from_json5(json.dumps(conf))
+
+
+def _tls_section(s: ZenohSettings) -> dict[str, Any]:
+    """``transport.link.tls`` keys for the TLS settings that are set."""
+    files = {
+        "root_ca_certificate": s.tls_root_ca,
+        "listen_certificate": s.tls_listen_certificate,
+        "listen_private_key": s.tls_listen_private_key,
+        "connect_certificate": s.tls_connect_certificate,
+        "connect_private_key": s.tls_connect_private_key,
+    }
+    out: dict[str, Any] = {k: str(v) for k, v in files.items() if v is not None}
+    if s.tls_mtls:
+        out["enable_mtls"] = True
+    return out
+
+
+def _usrpwd_section(s: ZenohSettings) -> dict[str, str]:
+    """``transport.auth.usrpwd`` keys: own credentials when connecting, the users file when listening."""
+    out: dict[str, str] = {}
+    password = s.usrpwd_password()
+    if s.user is not None and password is not None:
+        out["user"] = s.user
+        out["password"] = password
+    if s.users_file is not None:
+        out["dictionary_file"] = str(s.users_file)
+    return out
 
 
 def open_session(s: ZenohSettings) -> zenoh.Session:

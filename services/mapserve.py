@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import dataclasses
 import threading
+import time
+from collections.abc import Callable
 
+import numpy as np
 import zenoh
 
 from common import layers as L
@@ -11,32 +15,56 @@ from common.gridmap import MapQuery, parse_query, render_png, select
 from common.messages import GridMap, encode
 from common.transport import MSGPACK, PNG
 
+#: A served map whose ``age_s`` is this much older than when it was stored is re-aged before it goes out [s].
+REAGE_AFTER_S = 0.1
+
 
 class LatestMap:
-    """The latest map of one name, with its full msgpack encoding cached (most gets want it all)."""
+    """The latest map of one name, with its full msgpack encoding cached (most gets want it all).
 
-    def __init__(self) -> None:
+    A map that is not replaced keeps ageing: when it is served more than :data:`REAGE_AFTER_S` after it
+    was stored, its ``age_s`` layer is advanced by the time since (DESIGN.md section 6: the last map,
+    with its age, while the sensors are stale).
+    """
+
+    def __init__(self, clock: Callable[[], float] = time.monotonic) -> None:
         self._lock = threading.Lock()
+        self._clock = clock
         self._map: GridMap | None = None
         self._payload: bytes | None = None
+        self._stored_s = 0.0
 
     def set(self, m: GridMap, payload: bytes | None = None) -> bytes:
         """Store a new map; returns its full encoding."""
         payload = encode(m) if payload is None else payload
         with self._lock:
-            self._map, self._payload = m, payload
+            self._map, self._payload, self._stored_s = m, payload, self._clock()
         return payload
 
     def get(self) -> GridMap | None:
+        """The map as stored (its ``age_s`` as of then)."""
         with self._lock:
             return self._map
 
-    def render(self, q: MapQuery) -> tuple[bytes, str] | None:
-        """(payload, media type) for a parsed query, None when no map exists yet; ValueError on bad query."""
+    def current(self) -> tuple[GridMap, bytes] | None:
+        """The map and its full encoding as they should be served now (re-aged when it has grown old)."""
         with self._lock:
-            m, payload = self._map, self._payload
+            m, payload, stored = self._map, self._payload, self._stored_s
         if m is None or payload is None:
             return None
+        dt = self._clock() - stored
+        if dt <= REAGE_AFTER_S or L.AGE_S not in m.layers:
+            return m, payload
+        layers = {**m.layers, L.AGE_S: (m.layers[L.AGE_S] + np.float32(dt)).astype(np.float32)}
+        aged = dataclasses.replace(m, layers=layers)
+        return aged, encode(aged)
+
+    def render(self, q: MapQuery) -> tuple[bytes, str] | None:
+        """(payload, media type) for a parsed query, None when no map exists yet; ValueError on bad query."""
+        now = self.current()
+        if now is None:
+            return None
+        m, payload = now
         if q.format == "png":
             name = q.layers[0] if q.layers else (L.T_FUSED if L.T_FUSED in m.layers else L.ELEVATION)
             sub = select(m, MapQuery((name,), q.bbox))

@@ -59,8 +59,11 @@ class Counters:
 class Streams:
     """Last valid arrival per named stream, and whether it is stale (``stale_after_s``)."""
 
-    def __init__(self, stale_after_s: float, clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(self, stale_after_s: float, clock: Callable[[], float] = time.monotonic, max_names: int = 64,
+                 forget_after_s: float = float("inf")) -> None:
         self.stale_after_s = stale_after_s
+        self.max_names = max_names
+        self.forget_after_s = forget_after_s
         self._clock = clock
         self._last: dict[str, float] = {}
         self._lock = threading.Lock()
@@ -68,6 +71,26 @@ class Streams:
     def seen(self, name: str, t: float | None = None) -> None:
         with self._lock:
             self._last[name] = self._clock() if t is None else t
+
+    def admit(self, name: str) -> None:
+        """Check that ``name`` may be tracked: known already, or room for one more.
+
+        :raises InvalidInput: ``max_names`` streams are tracked (kind ``too_many_streams``): a flood of new
+            names cannot grow the service's per-name state.
+        """
+        with self._lock:
+            if name in self._last or len(self._last) < self.max_names:
+                return
+        raise InvalidInput(name, f"{self.max_names} streams are tracked already", "too_many_streams")
+
+    def expire(self) -> list[str]:
+        """Forget the streams silent for longer than ``forget_after_s``; returns their names."""
+        now = self._clock()
+        with self._lock:
+            gone = [n for n, t in self._last.items() if now - t > self.forget_after_s]
+            for n in gone:
+                del self._last[n]
+        return gone
 
     def age_s(self, name: str) -> float | None:
         with self._lock:
@@ -149,7 +172,8 @@ class Service:
         self.settings = settings
         self.robot = settings.robot
         self.counters = Counters()
-        self.streams = Streams(settings.stale_after_s)
+        self.streams = Streams(settings.stale_after_s, max_names=settings.max_streams,
+                               forget_after_s=settings.forget_stream_after_s)
         self.reject = RejectLog(self.counters, self.name)
         self.wake = threading.Event()
         self.config_version = 0
@@ -166,6 +190,9 @@ class Service:
     def status(self) -> tuple[Status, str]:
         """(status, detail) for health."""
         return "ok", ""
+
+    def forget(self, stream: str) -> None:
+        """Drop what is kept for a stream that has expired (publishers, switches, ...); none by default."""
 
     # --- the boundary ---------------------------------------------------------------------------
     def handle(self, item: Received, fn: Callable[[Received], R], default: R) -> R:
@@ -234,6 +261,10 @@ class Service:
                 break
             try:
                 self.step()
+                for name in self.streams.expire():
+                    log.info("%s: forgetting stream %s (silent for over %.0f s)", self.name, name,
+                             self.streams.forget_after_s)
+                    self.forget(name)
             except Exception as e:  # last resort: a step that failed outside a message's boundary
                 self.reject.internal("(step)", e)
 
@@ -300,6 +331,27 @@ def ready(request: Request) -> Ready:
     return Ready(ready=getattr(request.app.state, "service", None) is not None)
 
 
+class Liveness(BaseModel):
+    """Whether the worker loop turns: what supervisors and container healthchecks restart on."""
+
+    alive: bool
+    stalled_s: float
+
+
+#: ``/livez`` on every service process (the fuser's ``/health`` is the fleet's, so it cannot serve here).
+liveness_router = APIRouter(tags=["health"])
+
+
+@liveness_router.get("/livez", response_model=Liveness, responses={503: {"description": "worker stalled"}})
+def livez(request: Request, response: Response) -> Liveness:
+    """200 while the worker loop turns; 503 once it has not turned for ``watchdog_s`` (restart it)."""
+    service: Service | None = getattr(request.app.state, "service", None)
+    stalled = service.stalled_s() if service is not None else 0.0
+    if stalled:
+        response.status_code = 503
+    return Liveness(alive=not stalled, stalled_s=round(stalled, 3))
+
+
 ServiceFactory = Callable[[zenoh.Session], Service]
 
 
@@ -327,6 +379,7 @@ def create_app(factory: ServiceFactory, settings: ServiceSettings, title: str,
     app.middleware("http")(_allow_header)
     if own_health:
         app.include_router(health_router)
+    app.include_router(liveness_router)
     for r in routers:
         app.include_router(r)
     return app

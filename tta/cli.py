@@ -13,6 +13,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from common.settings import ServiceSettings
 from services.runtime import setup_logging
 from tta.supervisor import Child, Supervisor
 
@@ -57,11 +58,18 @@ def build_children(a: argparse.Namespace, token: str) -> list[Child]:
     if a.config:
         fuser_env["TTA_FUSER__INITIAL_CONFIG"] = str(Path(a.config).resolve())
     py = sys.executable
+    live_host = "127.0.0.1" if api_host in ("0.0.0.0", "::", "") else api_host
+
+    def livez(port: int) -> str:
+        return f"http://{live_host}:{port}/livez"
+
     children = [
         Child("router", [py, "-m", "tta.cli", "router", "--listen", a.router], {"PYTHONUNBUFFERED": "1"}),
-        Child("fuser", [py, "-m", "services.fuser"], fuser_env),
-        Child("mapper", [py, "-m", "services.mapper"], {**common, "TTA_HTTP__PORT": str(api_port + 1)}),
-        Child("segmenter", [py, "-m", "services.segmenter"], {**common, "TTA_HTTP__PORT": str(api_port + 2)}),
+        Child("fuser", [py, "-m", "services.fuser"], fuser_env, live_url=livez(api_port)),
+        Child("mapper", [py, "-m", "services.mapper"], {**common, "TTA_HTTP__PORT": str(api_port + 1)},
+              live_url=livez(api_port + 1)),
+        Child("segmenter", [py, "-m", "services.segmenter"], {**common, "TTA_HTTP__PORT": str(api_port + 2)},
+              live_url=livez(api_port + 2)),
     ]
     if not a.no_sim:
         children.append(Child("sim", [py, "-m", "services.sim"], common))
@@ -71,7 +79,7 @@ def build_children(a: argparse.Namespace, token: str) -> list[Child]:
 def cmd_up(a: argparse.Namespace) -> int:
     token = os.environ.get("TTA_API_TOKEN") or secrets.token_urlsafe(18)
     children = build_children(a, token)
-    sup = Supervisor(children)
+    sup = Supervisor(children, watchdog_s=ServiceSettings().watchdog_s)
     router_host, router_port = host_port(a.router.split("/", 1)[1])
     children[0].start()
     if not wait_for_port(router_host, router_port, 15.0):
@@ -92,7 +100,7 @@ def cmd_up(a: argparse.Namespace) -> int:
 def cmd_router(a: argparse.Namespace) -> int:
     from tta.router import main as router_main
 
-    router_main(a.listen)
+    router_main(a.listen, a.config)
     return 0
 
 
@@ -110,6 +118,9 @@ def parser() -> argparse.ArgumentParser:
     up.set_defaults(fn=cmd_up)
     r = sub.add_parser("router", help="run only a Zenoh router")
     r.add_argument("--listen", default="tcp/127.0.0.1:7447")
+    r.add_argument("--config", type=Path, default=os.environ.get("TTA_ROUTER_CONFIG"),
+                   help="Zenoh router config file (JSON5: TLS, user/password, access control; see docs/security.md); "
+                        "--listen replaces its listen endpoints (default $TTA_ROUTER_CONFIG)")
     r.set_defaults(fn=cmd_router)
     sub.add_parser("sim", help="run only the simulated vehicle (see tta sim --help); tta sim dataset: "
                    "export a segmentation data set")

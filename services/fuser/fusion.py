@@ -155,6 +155,11 @@ class Fusion:
         check_rigid(s.T_odom_camera, "T_odom_camera")
         self.semantics[s.camera] = Seen(s, t_recv_s)
 
+    def forget(self, camera: str) -> None:
+        """Drop what is kept for a camera that has gone (its latest image, the stamp last added)."""
+        self.semantics.pop(camera, None)
+        self.evidence.seen_stamps.pop(camera, None)
+
     def fresh_semantics(self, now_s: float) -> list[SemanticImage]:
         """The cameras' latest images that arrived within ``stale_after_s``, oldest stamp first."""
         live = [s for s in self.semantics.values() if now_s - s.t_recv <= self.stale_after_s]

@@ -21,7 +21,7 @@ from services.fuser.fusion import Fusion, check_elevation
 from services.fuser.schemas import ServiceHealth
 from services.fuser.settings import FuserSettings
 from services.mapserve import LatestMap
-from services.runtime import Service, Status
+from services.runtime import Service, Status, check_name
 
 log = logging.getLogger(__name__)
 
@@ -51,12 +51,14 @@ class Fuser(Service):
         self._dirty = threading.Event()
         self.elev_in = LatestInbox(session, keys.map_key(r, "elevation"), self.wake)
         self.sem_in = LatestInbox(session, keys.all_semantic(r), self.wake)
-        self.health_in = LatestInbox(session, keys.all_health(r), None)
+        self.health_in = LatestInbox(session, keys.all_health(r), self.wake)
         self.fused_pub = publisher(session, keys.map_key(r, "fused"))
         self.config_pub = publisher(session, keys.config(r), drop=False)
         self.fused_q = queryable(session, keys.map_key(r, "fused"), self.fused.reply)
         self.config_q = queryable(session, keys.config(r), lambda p: (self.config_payload(), MSGPACK))
         self.fusion = Fusion(settings.stale_after_s)
+        self._config_lock = threading.Lock()
+        self._config_published_s = 0.0
         self.publish_config()
 
     # --- config ---------------------------------------------------------------------------------
@@ -65,7 +67,10 @@ class Fuser(Service):
         return encode(Config(stamp_ns=time.time_ns(), frame_id="", version=v, body=t.model_dump()))
 
     def publish_config(self) -> None:
-        self.config_pub.put(self.config_payload())
+        """Publish the current config; serialised, so the last one out is the newest version."""
+        with self._config_lock:
+            self.config_pub.put(self.config_payload())
+            self._config_published_s = time.monotonic()
 
     def patch_config(self, update: dict[str, Any]) -> tuple[Tunables, int]:
         """Validate a partial update, persist it, apply and publish it, and re-fuse at the next pass.
@@ -84,6 +89,8 @@ class Fuser(Service):
     # --- processing -----------------------------------------------------------------------------
     def step(self) -> None:
         now = time.monotonic()
+        if now - self._config_published_s > self.fs.fuser.config_republish_s:
+            self.publish_config()  # again now and then: a subscriber that missed a change (router outage) catches up
         for item in self.health_in.take():
             self.handle(item, self._on_health, None)
         changed = self._dirty.is_set()
@@ -106,6 +113,8 @@ class Fuser(Service):
     def _on_semantic(self, item: Received) -> bool:
         self.counters.inc("received")
         s = decode(item.payload, SemanticImage)
+        check_name(s.camera, "camera")
+        self.streams.admit(f"camera/{s.camera}")
         self.fusion.add_semantic(s, item.t_recv)
         self.streams.seen(f"camera/{s.camera}", item.t_recv)
         return True
@@ -116,6 +125,10 @@ class Fuser(Service):
         self.elevation.set(m, item.payload)
         self.streams.seen("map/elevation", item.t_recv)
         return True
+
+    def forget(self, stream: str) -> None:
+        if stream.startswith("camera/"):
+            self.fusion.forget(stream.removeprefix("camera/"))
 
     def publish_fused(self, now: float) -> None:
         elev = self.elevation.get()

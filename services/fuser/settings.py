@@ -19,7 +19,9 @@ class FuserParams(BaseModel):
     state_path: Path | None = Field(None, description="tunables persisted here (JSON) and reloaded at start")
     initial_config: Path | None = Field(None, description="JSON or TOML tunables applied at start (partial)")
     token_file: Path | None = Field(None, description="file holding the REST write token")
-    service_timeout_s: float = Field(3.0, gt=0.0, description="a service is down after this long silent")
+    service_timeout_s: float = Field(3.0, gt=0.0, le=3600.0, description="a service is down after this long silent")
+    config_republish_s: float = Field(5.0, gt=0.0, le=3600.0, description="the config is published again this "
+                                      "often, so a subscriber that missed a change catches up [s]")
     read_access: Literal["open", "loopback", "token"] = Field(
         "loopback", description="reads (maps, health, config, dashboard): open to all, open to loopback "
                                 "clients only (others need the token), or token only")

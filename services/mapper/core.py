@@ -129,10 +129,15 @@ class MapBuilder:
         return Integration(stream, stamp_ns, len(m.points), stats)
 
     def source_bit(self, stream: str) -> int:
-        """The bit of ``stream`` in the ``sources`` layer (assigned in order of first arrival)."""
+        """The bit of ``stream`` in the ``sources`` layer: the lowest free one at its first arrival."""
         if stream not in self.source_bits:
-            self.source_bits[stream] = min(len(self.source_bits), MAX_SOURCE_BIT)
+            used = set(self.source_bits.values())
+            self.source_bits[stream] = next((b for b in range(MAX_SOURCE_BIT) if b not in used), MAX_SOURCE_BIT)
         return self.source_bits[stream]
+
+    def forget(self, stream: str) -> None:
+        """Release the source bit of a stream that has gone (a later stream may take it)."""
+        self.source_bits.pop(stream, None)
 
     # --- output ---------------------------------------------------------------------------------
     def layers(self, now_s: float) -> dict[str, F32]:

@@ -12,7 +12,7 @@ import zenoh
 from common import keys
 from common.messages import Image, Odometry, PointCloud, StereoPair, decode
 from common.transport import LatestInbox, Received, publisher, queryable
-from services.mapper.core import MapBuilder, RangeMessage
+from services.mapper.core import MapBuilder, RangeMessage, stream_of
 from services.mapper.settings import MapperSettings
 from services.mapserve import LatestMap
 from services.runtime import Service, Status, check_name
@@ -65,6 +65,7 @@ class Mapper(Service):
         t0 = time.perf_counter()
         msg = decode(item.payload, kind)
         check_name(msg.sensor if isinstance(msg, PointCloud) else msg.camera, "sensor")
+        self.streams.admit(stream_of(msg))
         done = self.builder.add(msg, time.monotonic())
         if done is None:
             self.counters.inc("empty_depth")
@@ -75,6 +76,10 @@ class Mapper(Service):
         self.info["integrate_ms"] = round((time.perf_counter() - t0) * 1e3, 2)
         self.info["sources"] = dict(self.builder.source_bits)
         return done.changed
+
+    def forget(self, stream: str) -> None:
+        self.builder.forget(stream)
+        self.info["sources"] = dict(self.builder.source_bits)
 
     def publish(self) -> None:
         payload = self.latest.set(self.builder.snapshot(time.monotonic()))

@@ -59,6 +59,10 @@ class FrameSegmenter:
         sw = self.switches.get(camera)
         return "sparse" if sw is None else sw.tier
 
+    def forget(self, camera: str) -> None:
+        """Drop the switch of a camera that has gone."""
+        self.switches.pop(camera, None)
+
     @property
     def switch_count(self) -> int:
         """Tier changes so far, all cameras together."""

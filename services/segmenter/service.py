@@ -13,7 +13,7 @@ import time
 import zenoh
 
 from common import keys
-from common.errors import TerrainError
+from common.errors import InvalidInput
 from common.messages import Config, Image, decode, encode
 from common.settings import Tunables
 from common.transport import LatestInbox, Received, get_bytes, publisher
@@ -41,26 +41,35 @@ class Segmenter(Service):
         slot_info = {f"slot_{t}": ("+".join(self.slots.names(t)) if self.slots.slots else "") for t in TIERS}
         self.info.update(tier="sparse", model="", density=0.0, latency_ms=0.0, switches=0, next_tier="sparse",
                          available=",".join(self.slots.available()), **slot_info)
-        for _, payload in get_bytes(session, keys.config(self.robot), timeout_s=1.0):
-            self._on_config(keys.config(self.robot), payload)
+        self.fetch_config()
 
-    def _on_config(self, key: str, payload: bytes) -> None:
+    def fetch_config(self, timeout_s: float = 1.0) -> None:
+        """Ask the fuser for the current config (at start, and again whenever the versions show a gap)."""
+        key = keys.config(self.robot)
+        for _, payload in get_bytes(self.session, key, timeout_s=timeout_s):
+            self.handle(Received(key, payload, time.monotonic()), self._on_config, None)
+
+    def _on_config(self, item: Received) -> None:
+        """Apply a newer config. :raises DecodeError: not a Config; :raises InvalidInput: a body that
+        does not validate (kind ``config``); either leaves the tunables as they were."""
+        cfg = decode(item.payload, Config)
         try:
-            cfg = decode(payload, Config)
             tunables = Tunables.model_validate(cfg.body).segmenter
-        except (TerrainError, ValueError) as e:
-            self.counters.inc("config_rejected")
-            log.warning("ignoring config on %s: %s", key, e)
-            return
+        except ValueError as e:
+            raise InvalidInput("config body", str(e).splitlines()[0], "config") from None
         if cfg.version <= self.config_version:  # versions only grow: a replayed or late config is old news
             self.counters.inc("config_stale")
             return
+        if self.config_version and cfg.version > self.config_version + 1:
+            self.counters.inc("config_gap")  # changes were missed (router outage): this one is the whole tree
+            log.info("config version %d -> %d: %d change(s) missed, applying the newest", self.config_version,
+                     cfg.version, cfg.version - self.config_version - 1)
         self.core.set_tunables(tunables)
         self.config_version = cfg.version
 
     def step(self) -> None:
         for item in self.config_in.take():
-            self.handle(item, lambda it: self._on_config(it.key, it.payload), None)
+            self.handle(item, self._on_config, None)
         for item in self.image_in.take():
             self.handle(item, self._segment, None)
         self.counters.set("dropped", self.image_in.dropped)
@@ -72,6 +81,7 @@ class Segmenter(Service):
             return
         img = decode(item.payload, Image)
         check_name(img.camera, "camera")
+        self.streams.admit(f"camera/{img.camera}")
         out = self.core.segment(img, time.monotonic())
         self.streams.seen(f"camera/{out.camera}")
         if out.camera not in self.pubs:
@@ -82,6 +92,13 @@ class Segmenter(Service):
         self.info.update(tier=out.tier, model=out.model, density=round(out.density, 4),
                          latency_ms=round(out.latency_ms, 2), next_tier=self.core.next_tier(out.camera),
                          switches=self.core.switch_count)
+
+    def forget(self, stream: str) -> None:
+        camera = stream.removeprefix("camera/")
+        self.core.forget(camera)
+        pub = self.pubs.pop(camera, None)
+        if pub is not None:
+            pub.undeclare()
 
     def status(self) -> tuple[Status, str]:
         if not self.slots.slots:

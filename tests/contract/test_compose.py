@@ -86,7 +86,7 @@ def test_missing_api_token_fails_fast_and_says_which(compose: Path, tmp_path: Pa
 
 def test_router_and_three_services(normalised: dict[str, Any]) -> None:
     services = normalised["services"]
-    assert set(services) == {"zenoh", *PORTS}
+    assert set(services) == {"zenoh", "autoheal", *PORTS}
     assert services["zenoh"]["image"].startswith("eclipse/zenoh:")
     for name in PORTS:
         assert services[name]["command"] == [f"services.{name}"]
@@ -94,11 +94,11 @@ def test_router_and_three_services(normalised: dict[str, Any]) -> None:
 
 
 @pytest.mark.parametrize("name", sorted(PORTS))
-def test_healthcheck_hits_own_health_port(normalised: dict[str, Any], name: str) -> None:
+def test_healthcheck_hits_own_liveness_port(normalised: dict[str, Any], name: str) -> None:
     svc = normalised["services"][name]
     test = svc["healthcheck"]["test"]
     assert test[:3] == ["CMD", "python", "-c"]
-    assert f"http://127.0.0.1:{PORTS[name]}/health" in test[3]
+    assert f"http://127.0.0.1:{PORTS[name]}/livez" in test[3]
     assert svc["environment"]["TTA_HTTP__PORT"] == str(PORTS[name])
     assert HttpSettings(host=svc["environment"]["TTA_HTTP__HOST"], port=PORTS[name]).host == "0.0.0.0"
 
@@ -117,6 +117,16 @@ def test_services_are_zenoh_clients_of_the_router(
         monkeypatch.setenv(k, v)
     zenoh = ServiceSettings().zenoh
     assert (zenoh.mode, zenoh.connect, zenoh.multicast_scouting) == ("client", [ROUTER_ENDPOINT], False)
+
+
+@pytest.mark.parametrize("name", sorted(PORTS))
+def test_an_unhealthy_service_is_restarted_by_autoheal(normalised: dict[str, Any], name: str) -> None:
+    services = normalised["services"]
+    assert services[name]["labels"]["autoheal"] == "true"
+    heal = services["autoheal"]
+    assert heal["image"].startswith("willfarrell/autoheal:")
+    assert heal["environment"]["AUTOHEAL_CONTAINER_LABEL"] == "autoheal"
+    assert any(v["target"] == "/var/run/docker.sock" for v in heal["volumes"])
 
 
 def test_start_order(normalised: dict[str, Any]) -> None:

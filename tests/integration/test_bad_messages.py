@@ -157,3 +157,34 @@ def test_an_unexpected_error_is_counted_as_internal_and_the_worker_goes_on(fleet
     put(keys.lidar(R, "front"), encode(cloud(0.2)))
     wait_for(lambda: m.latest.get() is not None, 10.0, what="the next cloud mapped")
     assert m.counters.get("rejected.internal") == 1
+
+
+def test_per_name_state_is_bounded_and_a_spoofed_stream_expires(client: Callable[[], zenoh.Session],
+                                                                 router_endpoint: str) -> None:
+    """A flood of sensor names is cut at ``max_streams``; one spoofed LiDAR name, silent afterwards, no
+    longer keeps the mapper degraded once ``forget_stream_after_s`` has passed."""
+    m = Mapper(client(), MapperSettings(zenoh=zenoh_settings(router_endpoint), health_period_s=0.2,
+                                        max_streams=3, forget_stream_after_s=1.0, stale_after_s=0.5))
+    m.start()
+    pub = client()
+    try:
+        spoofs = [encode(PointCloud(**{**cloud().__dict__, "sensor": f"spoof{i}"})) for i in range(10)]
+
+        def flooded() -> bool:
+            for i, payload in enumerate(spoofs):  # again until seen: the subscription may still be propagating
+                pub.put(keys.lidar(R, f"spoof{i}"), payload, encoding=MSGPACK)
+            return m.counters.get("rejected.too_many_streams") >= 7
+
+        wait_for(flooded, 20.0, interval_s=0.3, what="names past the cap rejected")
+        assert len(m.streams.names()) <= 3 and len(m.builder.source_bits) <= 3
+        wait_for(lambda: m.status()[0] == "degraded", 10.0, what="the silent streams stale")
+        good = cloud()
+
+        def healthy_again() -> bool:
+            pub.put(keys.lidar(R, "front"), encode(good), encoding=MSGPACK)
+            return m.status() == ("ok", "") and m.streams.names() == ["lidar/front"]
+
+        wait_for(healthy_again, 15.0, interval_s=0.2, what="the spoofed streams forgotten, the real one ok")
+        assert m.counters.get("rejected.internal") == 0
+    finally:
+        m.stop()

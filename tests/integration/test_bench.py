@@ -6,6 +6,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 from tests.conftest import REPO
 
 
@@ -18,3 +20,18 @@ def test_bench_mapper_prints_json_and_table() -> None:
               "features_1000x1000_ms", "points_per_s_millions"):
         assert fig[k] > 0, k
     assert any(line.startswith("scan_integrate_ms ") for line in out.stdout.splitlines())  # the table
+
+
+@pytest.mark.slow
+def test_bench_soak_one_minute_reports_per_minute_series() -> None:
+    """What CI runs of the soak: one minute of the whole system; the last line is the series as JSON."""
+    out = subprocess.run([sys.executable, "-m", "tta.cli", "bench", "soak", "--minutes", "1"], cwd=REPO,
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    fig = json.loads(out.stdout.strip().splitlines()[-1])
+    assert fig["bench"] == "soak" and fig["minutes"] == 1
+    assert len(fig["latency_p50_ms"]) == len(fig["latency_p99_ms"]) == 1 and fig["samples"][0] > 100
+    assert 0 < fig["latency_p50_ms"][0] <= fig["latency_p99_ms"][0]
+    assert {"fuser", "mapper", "segmenter", "sim", "router"} <= set(fig["rss_mb"])
+    assert all(len(v) == 1 and v[0] > 10 for v in fig["rss_mb"].values())
+    assert all(0 <= v[0] < 2.5 for v in fig["cpu_share"].values())

@@ -252,7 +252,7 @@ def test_read_access_is_configurable(settings: FuserSettings, mode: str, status:
     with TestClient(build_app(s)) as c:  # TestClient counts as a loopback client
         assert c.get("/config").status_code == status
         assert c.get("/config", headers=AUTH).status_code == 200
-        wrong = c.get("/health", headers={"Authorization": "Bearer wrong"}).status_code
+        wrong = c.get("/config", headers={"Authorization": "Bearer wrong"}).status_code
         assert wrong == (403 if mode == "token" else 200)
 
 

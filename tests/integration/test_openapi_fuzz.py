@@ -68,8 +68,11 @@ def test_api_conforms_to_its_schema(case: schemathesis.Case, server: str) -> Non
     # Two endpoints check rules JSON Schema cannot state, so a schema-valid request may rightly get a 4xx:
     # PATCH /config (weights summing to 1, sparse < dense) and GET /maps/{name} (bbox min <= max and
     # overlapping the map, layers present in that map). Every other check applies everywhere.
+    # GET /health answers 503 (documented) while a service is down, as here where no peer runs.
     semantic = case.method == "PATCH" or case.path == "/maps/{name}"
     excluded = [schemathesis.checks.positive_data_acceptance] if semantic else []
+    if case.path == "/health":
+        excluded.append(schemathesis.checks.not_a_server_error)
     case.call_and_validate(base_url=server, headers={"Authorization": f"Bearer {TOKEN}"}, excluded_checks=excluded)
 
 

@@ -14,6 +14,7 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
+import zenoh
 
 from common import keys
 from common.gridmap import geometry_of
@@ -31,6 +32,7 @@ class Running:
     proc: subprocess.Popen[bytes]
     api: str
     router: str
+    log: Path
 
     def children(self) -> dict[str, int]:
         """pid of each supervised child, by the module it runs."""
@@ -54,7 +56,7 @@ def start(tmp: Path, *args: str) -> Running:
     proc = subprocess.Popen([str(REPO / "dev"), "up", "--api", f"127.0.0.1:{api_port}",
                              "--router", router, "--state-dir", str(tmp), *args],
                             cwd=REPO, env=env, stdout=open(tmp / "up.log", "wb"), stderr=subprocess.STDOUT)
-    return Running(proc, f"http://127.0.0.1:{api_port}", router)
+    return Running(proc, f"http://127.0.0.1:{api_port}", router, tmp / "up.log")
 
 
 def stop(r: Running) -> int:
@@ -112,25 +114,29 @@ def test_a_crashed_service_is_restarted(system: Running) -> None:
     wait_for(lambda: all_ok(system.api), 30.0, 0.5, "the mapper ok again")
 
 
+def elevation_at(s: zenoh.Session, z: float, put: bool = True) -> float | None:
+    """Put a flat patch at height ``z`` (1-2 m, 1-2 m from the origin) and read the mapped height at its
+    centre (None while unknown)."""
+    if put:
+        rng = np.random.default_rng(1)
+        pts = np.c_[rng.uniform(1.0, 2.0, (5000, 2)), np.full(5000, z)].astype(np.float32)
+        msg = PointCloud(stamp_ns=time.time_ns(), frame_id="odom", sensor="front", kind="lidar", points=pts,
+                         T_odom_sensor=np.eye(4))
+        s.put(keys.lidar("robot", "front"), encode(msg), encoding=MSGPACK)
+    got = get_bytes(s, keys.map_key("robot", "elevation") + "?layers=elevation", 2.0)
+    if not got:
+        return None
+    m = decode(got[0][1], GridMap)
+    ix, iy = geometry_of(m).index_of(np.array([1.5, 1.5]))
+    v = float(m.layers["elevation"][int(ix), int(iy)])
+    return v if np.isfinite(v) else None
+
+
 def test_no_sim_takes_a_cloud_from_an_outside_client(system_no_sim: Running) -> None:
     wait_for(lambda: get_json(system_no_sim.api + "/health"), 30.0, 0.5, "the fuser's API")
     with open_session(ZenohSettings(mode="client", connect=[system_no_sim.router])) as s:
-        rng = np.random.default_rng(1)
-        pts = np.c_[rng.uniform(1.0, 2.0, (5000, 2)), np.full(5000, 0.42)].astype(np.float32)
-        msg = PointCloud(stamp_ns=time.time_ns(), frame_id="odom", sensor="front", kind="lidar", points=pts,
-                         T_odom_sensor=np.eye(4))
-
-        def elevation_at_patch() -> float | None:
-            s.put(keys.lidar("robot", "front"), encode(msg), encoding=MSGPACK)
-            got = get_bytes(s, keys.map_key("robot", "elevation") + "?layers=elevation", 2.0)
-            if not got:
-                return None
-            m = decode(got[0][1], GridMap)
-            ix, iy = geometry_of(m).index_of(np.array([1.5, 1.5]))
-            v = float(m.layers["elevation"][int(ix), int(iy)])
-            return v if np.isfinite(v) else None
-
-        assert wait_for(elevation_at_patch, 20.0, 0.3, "the cloud on the map") == pytest.approx(0.42, abs=1e-4)
+        assert wait_for(lambda: elevation_at(s, 0.42), 20.0, 0.3, "the cloud on the map") == pytest.approx(
+            0.42, abs=1e-4)
         m = decode(get_bytes(s, keys.map_key("robot", "elevation"), 2.0)[0][1], GridMap)
         ix, iy = geometry_of(m).index_of(np.array([-1.5, -1.5]))
         assert np.isnan(m.layers["elevation"][int(ix), int(iy)])

@@ -61,12 +61,31 @@ def table(b: Benchmark, fig: Mapping[str, float]) -> str:
     return "\n".join(lines)
 
 
+def soak_main(minutes: int) -> int:
+    """``tta bench soak --minutes N``: one line per minute, then one JSON object of the series."""
+    from tools.bench import soak
+
+    def progress(line: str) -> None:
+        sys.stdout.write(line + "\n")
+        sys.stdout.flush()
+
+    series = soak.soak(minutes, progress=progress)
+    sys.stdout.write(json.dumps({"bench": "soak", "minutes": minutes, **series}, allow_nan=False) + "\n")
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """``tta bench NAME [--quick]``: prints the table, then one JSON object of the figures."""
+    """``tta bench NAME [--quick]``: prints the table, then one JSON object of the figures; ``tta bench soak
+    --minutes N`` prints per-minute series."""
     ap = argparse.ArgumentParser(prog="tta bench", description="speed figures on this machine")
-    ap.add_argument("name", choices=list(REGISTRY))
+    ap.add_argument("name", choices=[*REGISTRY, "soak"])
     ap.add_argument("--quick", action="store_true", help="smoke run: few repeats, smaller inputs")
+    ap.add_argument("--minutes", type=int, default=10, help="soak: minutes to run (default 10)")
     a = ap.parse_args(argv)
+    if a.name == "soak":
+        if a.minutes < 1:
+            ap.error("--minutes must be at least 1")
+        return soak_main(a.minutes)
     b = get(a.name)
     fig = b.measure(a.quick)
     sys.stdout.write(table(b, fig) + "\n" + json.dumps({"bench": b.name, **fig}) + "\n")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Response
 
 from common.messages import Status
 from services.fuser.deps import FuserDep
@@ -21,9 +21,13 @@ def worst(statuses: Iterable[Status]) -> Status:
     return "degraded" if "degraded" in seen else "ok"
 
 
-@router.get("/health", response_model=FleetHealth,
+@router.get("/health", response_model=FleetHealth, responses={503: {"description": "a service is down"}},
             summary="Health of segmenter, mapper and fuser, from their Zenoh health")
-def fleet_health(fuser: FuserDep) -> FleetHealth:
-    """The fleet's worst status and each service's latest health; a service silent for too long is down."""
+def fleet_health(fuser: FuserDep, response: Response) -> FleetHealth:
+    """The fleet's worst status and each service's latest health; a service silent for too long is down.
+    The status code is 503 while any service is down."""
     services = fuser.fleet()
-    return FleetHealth(status=worst(s.status for s in services.values()), services=services)
+    out = FleetHealth(status=worst(s.status for s in services.values()), services=services)
+    if out.status == "down":
+        response.status_code = 503
+    return out

@@ -1,0 +1,55 @@
+# Secure bus for the vehicle deployment: TLS, user/password and access control on the zenoh router
+# (docs/security.md). An override of docker-compose.yml:
+#
+#   TTA_SECRETS_DIR=/etc/tta-secrets TTA_API_TOKEN=... \
+#     docker compose -f docker-compose.yml -f config/compose.secure.yml up -d --build
+#
+# TTA_SECRETS_DIR (outside this repository) holds ca.pem, router.pem, router.key (the router's
+# certificate must name "zenoh" and 127.0.0.1), zenoh-users.txt (user:password lines) and one
+# password file per service: fuser.password, mapper.password, segmenter.password.
+# Sensor drivers on the host then join on tls/127.0.0.1:7447 with the CA and a user of their own.
+
+x-tta-secure-env: &tta-secure-env
+  TTA_ZENOH__CONNECT: '["tls/zenoh:7447"]'
+  TTA_ZENOH__TLS_ROOT_CA: /run/secrets/zenoh-ca
+
+services:
+  zenoh:
+    command: ["-c", "/etc/zenoh/zenoh-router-secure.json5"]
+    volumes:
+      - ./config/zenoh-router-secure.json5:/etc/zenoh/zenoh-router-secure.json5:ro
+      - ${TTA_SECRETS_DIR:?set TTA_SECRETS_DIR to the folder of certificates and passwords}/ca.pem:/etc/zenoh/tls/ca.pem:ro
+      - ${TTA_SECRETS_DIR}/router.pem:/etc/zenoh/tls/router.pem:ro
+      - ${TTA_SECRETS_DIR}/router.key:/etc/zenoh/tls/router.key:ro
+      - ${TTA_SECRETS_DIR}/zenoh-users.txt:/etc/zenoh/users.txt:ro
+
+  fuser:
+    environment:
+      <<: *tta-secure-env
+      TTA_ZENOH__USER: fuser
+      TTA_ZENOH__PASSWORD_FILE: /run/secrets/zenoh-fuser
+    secrets: [zenoh-ca, zenoh-fuser]
+
+  mapper:
+    environment:
+      <<: *tta-secure-env
+      TTA_ZENOH__USER: mapper
+      TTA_ZENOH__PASSWORD_FILE: /run/secrets/zenoh-mapper
+    secrets: [zenoh-ca, zenoh-mapper]
+
+  segmenter:
+    environment:
+      <<: *tta-secure-env
+      TTA_ZENOH__USER: segmenter
+      TTA_ZENOH__PASSWORD_FILE: /run/secrets/zenoh-segmenter
+    secrets: [zenoh-ca, zenoh-segmenter]
+
+secrets:
+  zenoh-ca:
+    file: ${TTA_SECRETS_DIR}/ca.pem
+  zenoh-fuser:
+    file: ${TTA_SECRETS_DIR}/fuser.password
+  zenoh-mapper:
+    file: ${TTA_SECRETS_DIR}/mapper.password
+  zenoh-segmenter:
+    file: ${TTA_SECRETS_DIR}/segmenter.password
