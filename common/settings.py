@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, FilePath, SecretStr, model_validator
+from pydantic import BaseModel, ConfigDict, Field, FilePath, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from common.classes import DEFAULT_SCORES, NAMES
@@ -119,6 +119,8 @@ class HttpSettings(BaseModel):
 
     host: str = "127.0.0.1"
     port: int = Field(ge=0, le=65535)
+    max_body_bytes: int = Field(1 << 20, ge=1024, le=1 << 30, description="larger request bodies are refused "
+                                "with 413 before they are read [bytes]")
 
 
 class FeatureWeights(BaseModel):
@@ -196,8 +198,16 @@ class AppearanceSettings(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    half_life_s: float = Field(2.0, gt=0.0, le=3600.0, description="class evidence halves every this long [s]")
-    min_evidence: float = Field(0.05, ge=0.0, le=1e6, description="cells with less total evidence have no class")
+    half_life_s: float = Field(2.0, ge=0.01, le=3600.0, description="class evidence halves every this long [s]")
+    min_evidence: float = Field(0.05, ge=0.0, le=1e3, description="cells with less total evidence have no class "
+                                "(0: any evidence; otherwise at least 1e-6, one thousandth of a pixel's weight)")
+
+    @field_validator("min_evidence")
+    @classmethod
+    def _meaningful_evidence(cls, v: float) -> float:
+        if 0.0 < v < 1e-6:
+            raise ValueError(f"min_evidence {v!r} is below any evidence a pixel adds: use 0 or at least 1e-6")
+        return v
 
 
 class SegmenterTunables(BaseModel):
@@ -208,7 +218,7 @@ class SegmenterTunables(BaseModel):
     dense_above: float = Field(0.50, gt=0.0, lt=1.0)
     sparse_below: float = Field(0.25, gt=0.0, lt=1.0)
     hysteresis: float = Field(0.03, ge=0.0, lt=0.25)
-    min_dwell_s: float = Field(1.0, ge=0.0)
+    min_dwell_s: float = Field(1.0, ge=0.0, le=3600.0, description="a tier is held at least this long [s]")
 
     @model_validator(mode="after")
     def _ordered(self) -> SegmenterTunables:
@@ -249,6 +259,17 @@ def apply_patch(current: Tunables, patch: dict[str, Any]) -> Tunables:
     return Tunables.model_validate(merge_patch(current.model_dump(), patch))
 
 
+class MessageLimits(BaseModel):
+    """Largest messages a service accepts (clouds: ``mapper.max_points``); larger ones are rejected as
+    ``too_large`` before any work is done on them."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    max_pixels: int = Field(4096 * 4096, ge=1, le=1 << 28, description="pixels (H x W) of an image or stereo pair")
+    max_cells: int = Field(4096 * 4096, ge=1, le=1 << 28, description="cells (nx x ny) of a grid map")
+    max_layers: int = Field(64, ge=1, le=1024, description="layers of a grid map")
+
+
 class ServiceSettings(BaseSettings):
     """Settings every service process has; read from ``TTA_*`` environment variables.
 
@@ -260,12 +281,14 @@ class ServiceSettings(BaseSettings):
     robot: str = Field("robot", pattern=CHUNK_PATTERN)
     log_level: LogLevel = Field("info", description="logging level of the process")
     zenoh: ZenohSettings = ZenohSettings()
-    stale_after_s: float = Field(0.5, gt=0.0, description="a stream is stale after this long without data [s]")
-    health_period_s: float = Field(1.0, gt=0.0, le=60.0, description="health publication period [s]")
+    stale_after_s: float = Field(0.5, ge=0.01, le=3600.0, description="a stream is stale after this long without "
+                                 "data [s]")
+    health_period_s: float = Field(1.0, ge=0.01, le=60.0, description="health publication period [s]")
+    limits: MessageLimits = MessageLimits()
     max_streams: int = Field(64, ge=1, le=4096, description="most named streams (sensors, cameras) a service "
                              "tracks; messages of further names are rejected")
     forget_stream_after_s: float = Field(60.0, gt=0.0, le=86400.0, description="a stream silent this long is "
                                          "forgotten (no longer reported stale) [s]")
-    watchdog_s: float = Field(5.0, gt=0.0, le=3600.0, description="a worker loop that has not turned for this "
+    watchdog_s: float = Field(5.0, ge=0.1, le=3600.0, description="a worker loop that has not turned for this "
                               "long makes the service report down (HTTP /health 503) [s]")
 

@@ -7,6 +7,7 @@ and :meth:`Service.status`, and is started by :func:`serve`.
 
 from __future__ import annotations
 
+import json
 import logging
 import threading
 import time
@@ -20,12 +21,13 @@ from fastapi import APIRouter, FastAPI, Request, Response
 from fastapi.routing import APIRoute
 from pydantic import BaseModel, Field
 from starlette.routing import BaseRoute, Match
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from common import keys
 from common.errors import InvalidInput, TerrainError
-from common.messages import Health, encode
+from common.messages import GridMap, Health, Image, SemanticImage, StereoPair, encode
 from common.messages import Status as Status  # re-exported: the services import it from the kit
-from common.settings import HttpSettings, ServiceSettings
+from common.settings import HttpSettings, MessageLimits, ServiceSettings
 from common.transport import MSGPACK, Received, open_session, publisher, queryable, token
 
 log = logging.getLogger(__name__)
@@ -146,6 +148,27 @@ class RejectLog:
         if n == 1 or n % 100 == 0:
             log.error("%s: unexpected %s handling a message on %s (%d so far)", self._service, kind, key, n,
                       exc_info=err)
+
+
+def check_size(msg: object, limits: MessageLimits) -> None:
+    """Refuse an image, stereo pair, semantic image or grid map beyond ``limits``.
+
+    :raises InvalidInput: kind ``too_large``.
+    """
+    if isinstance(msg, Image):
+        what, n, cap = "image", int(msg.rgb.shape[0] * msg.rgb.shape[1]), limits.max_pixels
+    elif isinstance(msg, SemanticImage):
+        what, n, cap = "semantic image", int(msg.classes.shape[0] * msg.classes.shape[1]), limits.max_pixels
+    elif isinstance(msg, StereoPair):
+        what, n, cap = "stereo pair", int(msg.left.shape[0] * msg.left.shape[1]), limits.max_pixels
+    elif isinstance(msg, GridMap):
+        if len(msg.layers) > limits.max_layers:
+            raise InvalidInput("layers", f"{len(msg.layers)} layers, limit {limits.max_layers}", "too_large")
+        what, n, cap = "grid", int(msg.shape[0] * msg.shape[1]), limits.max_cells
+    else:
+        return
+    if n > cap:
+        raise InvalidInput(what, f"{n} pixels or cells, limit {cap}", "too_large")
 
 
 def check_name(name: str, what: str) -> str:
@@ -377,12 +400,67 @@ def create_app(factory: ServiceFactory, settings: ServiceSettings, title: str,
 
     app = FastAPI(title=title, version="0.1.0", lifespan=lifespan)
     app.middleware("http")(_allow_header)
+    http = getattr(settings, "http", None)  # every service's settings have one; the base model does not
+    app.add_middleware(BodyLimit, max_bytes=(http if isinstance(http, HttpSettings) else HttpSettings(port=0))
+                       .max_body_bytes)
     if own_health:
         app.include_router(health_router)
     app.include_router(liveness_router)
     for r in routers:
         app.include_router(r)
     return app
+
+
+class BodyLimit:
+    """ASGI middleware: a request whose body is larger than ``max_bytes`` gets 413 before any route, token
+    check or parser sees it: at once by its Content-Length, or as soon as a body of unannounced length
+    (chunked) passes the limit (such a body is gathered here, at most ``max_bytes``, then handed on)."""
+
+    def __init__(self, app: ASGIApp, max_bytes: int) -> None:
+        self.app = app
+        self.max_bytes = max_bytes
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        length = dict(scope.get("headers", [])).get(b"content-length")
+        if length is not None:
+            if not length.isdigit() or int(length) > self.max_bytes:
+                await self._refuse(send)
+                return
+            await self.app(scope, receive, send)
+            return
+        chunks: list[bytes] = []
+        size = 0
+        while True:
+            msg = await receive()
+            if msg["type"] != "http.request":  # the client went away
+                return
+            chunks.append(msg.get("body", b""))
+            size += len(chunks[-1])
+            if size > self.max_bytes:
+                await self._refuse(send)
+                return
+            if not msg.get("more_body", False):
+                break
+        body, replayed = b"".join(chunks), False
+
+        async def replay() -> Message:
+            nonlocal replayed
+            if replayed:
+                return await receive()
+            replayed = True
+            return {"type": "http.request", "body": body, "more_body": False}
+
+        await self.app(scope, replay, send)
+
+    async def _refuse(self, send: Send) -> None:
+        body = json.dumps({"detail": f"request body larger than {self.max_bytes} bytes"}).encode()
+        await send({"type": "http.response.start", "status": 413,
+                    "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()),
+                                (b"connection", b"close")]})
+        await send({"type": "http.response.body", "body": body})
 
 
 async def _allow_header(request: Request, call_next: Callable[[Request], Awaitable[Response]]) -> Response:

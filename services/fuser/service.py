@@ -21,7 +21,7 @@ from services.fuser.fusion import Fusion, check_elevation
 from services.fuser.schemas import ServiceHealth
 from services.fuser.settings import FuserSettings
 from services.mapserve import LatestMap
-from services.runtime import Service, Status, check_name
+from services.runtime import Service, Status, check_name, check_size
 
 log = logging.getLogger(__name__)
 
@@ -113,6 +113,7 @@ class Fuser(Service):
     def _on_semantic(self, item: Received) -> bool:
         self.counters.inc("received")
         s = decode(item.payload, SemanticImage)
+        check_size(s, self.settings.limits)
         check_name(s.camera, "camera")
         self.streams.admit(f"camera/{s.camera}")
         self.fusion.add_semantic(s, item.t_recv)
@@ -121,7 +122,9 @@ class Fuser(Service):
 
     def _on_elevation(self, item: Received) -> bool:
         self.counters.inc("received")
-        m = check_elevation(decode(item.payload, GridMap))
+        m = decode(item.payload, GridMap)
+        check_size(m, self.settings.limits)
+        check_elevation(m)
         self.elevation.set(m, item.payload)
         self.streams.seen("map/elevation", item.t_recv)
         return True

@@ -15,7 +15,7 @@ from common.transport import LatestInbox, Received, publisher, queryable
 from services.mapper.core import MapBuilder, RangeMessage, stream_of
 from services.mapper.settings import MapperSettings
 from services.mapserve import LatestMap
-from services.runtime import Service, Status, check_name
+from services.runtime import Service, Status, check_name, check_size
 
 log = logging.getLogger(__name__)
 
@@ -64,6 +64,7 @@ class Mapper(Service):
         self.counters.inc("received")
         t0 = time.perf_counter()
         msg = decode(item.payload, kind)
+        check_size(msg, self.settings.limits)
         check_name(msg.sensor if isinstance(msg, PointCloud) else msg.camera, "sensor")
         self.streams.admit(stream_of(msg))
         done = self.builder.add(msg, time.monotonic())

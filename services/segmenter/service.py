@@ -17,7 +17,7 @@ from common.errors import InvalidInput
 from common.messages import Config, Image, decode, encode
 from common.settings import Tunables
 from common.transport import LatestInbox, Received, get_bytes, publisher
-from services.runtime import Service, Status, check_name
+from services.runtime import Service, Status, check_name, check_size
 from services.segmenter.core import FrameSegmenter, load_slots
 from services.segmenter.settings import TIERS, SegmenterSettings
 from services.segmenter.slots import SlotSet
@@ -80,6 +80,7 @@ class Segmenter(Service):
             self.counters.inc("unsegmented")
             return
         img = decode(item.payload, Image)
+        check_size(img, self.settings.limits)
         check_name(img.camera, "camera")
         self.streams.admit(f"camera/{img.camera}")
         out = self.core.segment(img, time.monotonic())

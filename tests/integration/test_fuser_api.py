@@ -8,6 +8,7 @@ import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
+import httpx
 import numpy as np
 import pytest
 import zenoh
@@ -292,3 +293,47 @@ def test_a_fuser_on_a_corrupt_state_file_starts_degraded_on_defaults(settings: F
         assert state.with_name(state.name + ".corrupt").read_bytes() == content
         assert c.patch("/config", json={"fusion": {"mode": "min"}}, headers=AUTH).status_code == 200
         assert "state file" not in c.get("/health").json()["services"]["fuser"]["detail"]
+
+
+def test_a_20_mb_unauthenticated_patch_is_413_before_its_body_is_read(settings: FuserSettings) -> None:
+    """Over a real socket: the headers announce 20 MB, a few bytes follow, and the answer comes at once
+    (a server that read the body would wait for the rest); no token is needed to be refused."""
+    import socket
+    import threading
+
+    import uvicorn
+
+    from tests.conftest import free_port
+
+    port = free_port()
+    s = settings.model_copy(update={"http": settings.http.model_copy(update={"port": port})})
+    srv = uvicorn.Server(uvicorn.Config(build_app(s), host="127.0.0.1", port=port, log_level="warning"))
+    thread = threading.Thread(target=srv.run, daemon=True)
+    thread.start()
+    try:
+        wait_for(lambda: srv.started, 20.0, what="the API listening")
+        with socket.create_connection(("127.0.0.1", port), timeout=10.0) as sock:
+            sock.sendall(b"PATCH /config HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
+                         b"Content-Length: 20971520\r\n\r\n{\"fusion\":")
+            head = b""
+            while b"larger than" not in head and (part := sock.recv(4096)):
+                head += part  # the answer, then the server closes
+        assert head.startswith(b"HTTP/1.1 413"), head[:200]
+        assert b"larger than" in head
+        big = b'{"fusion": {"mode": "' + b"x" * (2 << 20) + b'"}}'
+        with socket.create_connection(("127.0.0.1", port), timeout=10.0) as sock:  # chunked: no length announced
+            sock.sendall(b"PATCH /config HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
+                         b"Transfer-Encoding: chunked\r\n\r\n")
+            try:
+                for i in range(0, len(big), 65536):
+                    part = big[i:i + 65536]
+                    sock.sendall(f"{len(part):x}\r\n".encode() + part + b"\r\n")
+            except OSError:
+                pass  # the server may close before the rest is sent
+            assert sock.recv(4096).startswith(b"HTTP/1.1 413")
+        with httpx.Client() as c:  # a normal-size PATCH still works
+            r = c.patch(f"http://127.0.0.1:{port}/config", json={"fusion": {"mode": "min"}}, headers=AUTH)
+            assert r.status_code == 200
+    finally:
+        srv.should_exit = True
+        thread.join(timeout=10)

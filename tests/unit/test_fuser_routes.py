@@ -178,11 +178,15 @@ def test_metrics_route_serves_prometheus_text() -> None:
     assert bytes(r.body).decode().endswith("tta_config_version 1\n")
 
 
-def test_fleet_health_is_the_worst_of_the_services() -> None:
-    body = fleet_health(as_fuser(StubFuser(FLEET)))
+def test_fleet_health_is_the_worst_of_the_services_and_503_when_one_is_down() -> None:
+    response = SimpleNamespace(status_code=200)
+    body = fleet_health(as_fuser(StubFuser(FLEET)), response)  # type: ignore[arg-type]
     assert body.status == "down" and set(body.services) == {"segmenter", "mapper", "fuser"}
+    assert response.status_code == 503
     ok_only = {k: v for k, v in FLEET.items() if k == "mapper"}
-    assert fleet_health(as_fuser(StubFuser(ok_only))).status == "ok"
+    response = SimpleNamespace(status_code=200)
+    assert fleet_health(as_fuser(StubFuser(ok_only)), response).status == "ok"  # type: ignore[arg-type]
+    assert response.status_code == 200
 
 
 def test_never_heard_from_keeps_its_keys_and_adds_only_empty_defaults() -> None:

@@ -71,3 +71,17 @@ def test_robot_name_must_be_a_key_chunk(monkeypatch: pytest.MonkeyPatch) -> None
     monkeypatch.setenv("TTA_ROBOT", "a/b")
     with pytest.raises(ValidationError):
         ServiceSettings()
+
+
+@pytest.mark.parametrize(("patch", "field"), [
+    ({"segmenter": {"min_dwell_s": 4e168}}, "min_dwell_s"),
+    ({"appearance": {"min_evidence": 1e-172}}, "min_evidence"),
+    ({"appearance": {"half_life_s": 1e-300}}, "half_life_s"),
+])
+def test_absurd_tunables_are_refused(patch: dict, field: str) -> None:
+    from pydantic import ValidationError
+
+    from common.settings import Tunables, apply_patch
+
+    with pytest.raises(ValidationError, match=field):
+        apply_patch(Tunables(), patch)
