@@ -73,6 +73,10 @@ def build_children(a: argparse.Namespace, token: str) -> list[Child]:
     ]
     if not a.no_sim:
         children.append(Child("sim", [py, "-m", "services.sim"], common))
+    if getattr(a, "zenoh_credentials", None):
+        creds = Path(a.zenoh_credentials).resolve()
+        for c in children[1:]:  # each service its own user, so the router's access control can tell them apart
+            c.env.update({"TTA_ZENOH__USER": c.name, "TTA_ZENOH__PASSWORD_FILE": str(creds / f"{c.name}.password")})
     return children
 
 
@@ -115,6 +119,9 @@ def parser() -> argparse.ArgumentParser:
                     help="REST API and dashboard HOST:PORT (mapper and segmenter health: PORT+1, PORT+2)")
     up.add_argument("--config", help="tunables file (JSON or TOML, partial allowed) applied at start")
     up.add_argument("--state-dir", help="where the tunables persist (default ~/.local/state/tta/<robot>)")
+    up.add_argument("--zenoh-credentials", metavar="DIR",
+                    help="each child joins Zenoh as its own user (fuser, mapper, segmenter, sim) with the password "
+                         "in DIR/<user>.password (for a router with access control, docs/security.md)")
     up.set_defaults(fn=cmd_up)
     r = sub.add_parser("router", help="run only a Zenoh router")
     r.add_argument("--listen", default="tcp/127.0.0.1:7447")

@@ -84,6 +84,9 @@ def test_a_frozen_fuser_is_restarted_and_its_api_comes_back(system: Running) -> 
     wait_for(lambda: all_up(system.api) and watched(system), 60.0, 0.5, "every service up and watched")
     old = system.children()["fuser"]
     os.kill(old, signal.SIGSTOP)
+    # Nobody else can report the fuser (it serves the fleet view): the supervisor reports it, then restarts it.
+    wait_for(lambda: f"fuser (pid {old}) has not been alive" in system.log.read_text(), 30.0, 0.2,
+             "the supervisor reporting the frozen fuser")
     wait_for(lambda: system.children().get("fuser") not in (None, old), 60.0, 0.2, "a new fuser process")
     wait_for(lambda: all_up(system.api) and watched(system), 60.0, 0.5, "the fleet up again")
 
