@@ -133,8 +133,8 @@ def test_a_stuck_worker_makes_the_service_report_down(client: Callable[[], zenoh
 @pytest.mark.slow
 def test_a_router_restart_is_survived(system: Running) -> None:
     """The router dies and comes back (restarted by the supervisor): every service reconnects by itself,
-    health flows again, a cloud from an outside client is mapped, and a config change made right after
-    reaches the segmenter."""
+    health flows again, a cloud from an outside client is mapped, and a config change made while the
+    router was gone reaches the segmenter (the fuser publishes the config again every few seconds)."""
     from common.settings import ZenohSettings
     from common.transport import open_session
     from tests.integration.test_system import elevation_at
@@ -142,12 +142,13 @@ def test_a_router_restart_is_survived(system: Running) -> None:
     wait_for(lambda: all_up(system.api) and watched(system), 60.0, 0.5, "every service up and watched")
     old = system.children()["cli"]
     os.kill(old, signal.SIGKILL)
-    wait_for(lambda: system.children().get("cli") not in (None, old), 30.0, 0.2, "a new router process")
-    wait_for(lambda: all_up(system.api), 60.0, 0.5, "health flowing through the new router")
+    # A change made while the router is gone (it comes back after a backoff): published into nothing.
     auth = {"Authorization": "Bearer system-test"}
     r = httpx.patch(system.api + "/config", json={"fusion": {"mode": "max"}}, headers=auth, timeout=5.0)
     assert r.status_code == 200
     version = r.json()["version"]
+    wait_for(lambda: system.children().get("cli") not in (None, old), 30.0, 0.2, "a new router process")
+    wait_for(lambda: all_up(system.api), 60.0, 0.5, "health flowing through the new router")
     with open_session(ZenohSettings(mode="client", connect=[system.router])) as s:
         z = wait_for(lambda: elevation_at(s, 0.61), 30.0, 0.5, "an outside cloud on the map after the restart")
         assert z == pytest.approx(0.61, abs=1e-3)
