@@ -24,6 +24,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from common import layers
 from common.errors import GeometryMismatch, InvalidInput
+from common.kernels.plane_fit import slope_plane_deg
 
 Grid = NDArray[np.float32]
 FloatT = TypeVar("FloatT", np.float32, np.float64)
@@ -240,19 +241,24 @@ def roughness_m(elevation: NDArray[np.floating], radius_cells: int = 1) -> Grid:
 
 
 def compute_features(elevation: NDArray[np.floating], resolution_m: float, step_radius_cells: int = 0,
-                     roughness_radius_cells: int = 1) -> dict[str, Grid]:
+                     roughness_radius_cells: int = 1, slope_radius_cells: int = 0,
+                     variance: NDArray[np.floating] | None = None) -> dict[str, Grid]:
     """All geometric feature layers of one elevation layer, keyed by :mod:`common.layers` names.
 
     :param elevation: heights [m], float (nx, ny), NaN = unknown.
     :param resolution_m: cell size [m].
     :param step_radius_cells: 0 = :func:`step_m` (4-neighbours), r > 0 = :func:`step_window_m` with radius r.
     :param roughness_radius_cells: window half-size of :func:`roughness_m` [cells].
+    :param slope_radius_cells: 0 = :func:`slope_deg` (central differences), r > 0 =
+        :func:`common.kernels.plane_fit.slope_plane_deg` over the (2r+1)^2 window, weighted by ``variance``.
+    :param variance: height variance per cell [m^2] for the plane fit's weights (None: equal weights).
     :returns: ``{SLOPE_DEG: [deg], STEP_M: [m], ROUGHNESS_M: [m]}``, each float32 (nx, ny).
     """
     r = _check_radius(step_radius_cells)
+    rs = _check_radius(slope_radius_cells)
     z = _as_grid(elevation)
     return {
-        layers.SLOPE_DEG: slope_deg(z, resolution_m),
+        layers.SLOPE_DEG: slope_deg(z, resolution_m) if rs == 0 else slope_plane_deg(z, resolution_m, rs, variance),
         layers.STEP_M: step_m(z) if r == 0 else step_window_m(z, r),
         layers.ROUGHNESS_M: roughness_m(z, roughness_radius_cells),
     }

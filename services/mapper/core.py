@@ -54,10 +54,12 @@ def stream_of(msg: RangeMessage) -> str:
     return f"stereo/{msg.camera}"
 
 
-def features(elev: F32, resolution_m: float, p: MapperParams) -> dict[str, F32]:
-    """The geometric feature layers of an elevation layer (slope, step, roughness)."""
+def features(elev: F32, resolution_m: float, p: MapperParams, variance: F32 | None = None) -> dict[str, F32]:
+    """The geometric feature layers of an elevation layer (slope, step, roughness); ``variance`` [m^2]
+    weighs the plane fit of the slope when ``slope_radius_cells`` > 0."""
     return compute_features(elev, resolution_m, step_radius_cells=p.step_radius_cells,
-                            roughness_radius_cells=p.roughness_radius_cells)
+                            roughness_radius_cells=p.roughness_radius_cells,
+                            slope_radius_cells=p.slope_radius_cells, variance=variance)
 
 
 class MapBuilder:
@@ -143,7 +145,7 @@ class MapBuilder:
     def layers(self, now_s: float) -> dict[str, F32]:
         """Base layers and feature layers of the map as it is now."""
         base = self.map.layers(now_s)
-        return {**base, **features(base[L.ELEVATION], self.map.geom.resolution_m, self.params)}
+        return {**base, **features(base[L.ELEVATION], self.map.geom.resolution_m, self.params, base[L.VARIANCE])}
 
     def snapshot(self, now_s: float) -> GridMap:
         """The map as a GridMap message (next ``seq``, stamped with the newest measurement)."""

@@ -40,6 +40,9 @@ class MapperParams(BaseModel):
     step_radius_cells: int = Field(
         1, ge=0, description="0: step to the 4-neighbours; >0: highest minus lowest in the (2r+1)^2 window")
     roughness_radius_cells: int = Field(1, ge=1)
+    slope_radius_cells: int = Field(
+        0, ge=0, le=10, description="0: slope from central differences; >0: from a plane fitted over the (2r+1)^2 "
+                                    "window, weighted by the cells' inverse height variances")
 
 
 class MapperSettings(ServiceSettings):

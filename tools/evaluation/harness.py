@@ -112,7 +112,7 @@ def drive(seed: int = 0, start_s_m: float = 21.0, duration_s: float = 28.0, ster
 def _score(fused: GridMap, rig: Rig, t: Tunables, p: MapperParams, t_s: float, run: Run, keep: bool) -> None:
     g = geometry_of(fused)
     layers = dict(fused.layers)
-    truth = truth_on(g, rig.world, t_s, t, p.step_radius_cells, p.roughness_radius_cells)
+    truth = truth_on(g, rig.world, t_s, t, p.step_radius_cells, p.roughness_radius_cells, p.slope_radius_cells)
     run.accuracy.add(g, layers, truth, fused.robot_xy, rig.world.patches())
     if keep:
         run.snapshots.append(Snapshot(t_s, g, layers, fused.robot_xy))
