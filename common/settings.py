@@ -158,6 +158,10 @@ class FusionSettings(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     mode: Literal["weighted_mean", "min", "max"] = "weighted_mean"
+    geometry: Literal["estimate", "lower_bound"] = Field(
+        "estimate", description="the T_g that enters T_f: of the features as mapped, or of the features at the "
+                                "95 % bound of each cell's height noise (t_geometric_lower): an unsure cell is "
+                                "then never scored as confidently traversable")
     w_geometric: float = Field(0.5, ge=0.0, le=1.0)
     w_appearance: float = Field(0.5, ge=0.0, le=1.0)
 

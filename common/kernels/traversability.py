@@ -85,6 +85,39 @@ def geometric_score(slope_deg: ArrayLike, step_m: ArrayLike, roughness_m: ArrayL
     return GeometricScores(t_slope, t_step, t_rough, t_g)
 
 
+#: One-sided 95 % quantile of the standard normal: features at this many sigmas of the height noise.
+Z_95 = 1.6448536269514722
+
+
+class FeatureBounds(NamedTuple):
+    """Slope [deg], step [m] and roughness [m] at the upper bound of what the cell's height noise allows."""
+
+    slope_deg: Score
+    step_m: Score
+    roughness_m: Score
+
+
+def feature_upper_bounds(slope_deg: ArrayLike, step_m: ArrayLike, roughness_m: ArrayLike, variance_m2: ArrayLike,
+                         resolution_m: float, z: float = Z_95) -> FeatureBounds:
+    """The features a cell may have at ``z`` sigmas of its height noise (default: the one-sided 95 % bound).
+
+    With ``s = sqrt(variance)``: a step or a slope compares two heights, each off by ``s``, so their
+    difference by ``sqrt(2) s``; step ``+ z sqrt(2) s``; slope ``atan(tan(slope) + z sqrt(2) s / (2 res))``
+    (the shortest baseline, two cells, as the central-difference slope); roughness ``+ z s``.
+
+    :param variance_m2: height variance per cell [m^2]; NaN gives NaN bounds (unknown).
+    :returns: float32 bounds of the input shape, each >= its feature.
+    :raises GeometryMismatch: if the shapes differ.
+    """
+    slope, step, rough, var = (np.asarray(a, np.float32) for a in (slope_deg, step_m, roughness_m, variance_m2))
+    _same_shape("features and variance", slope, step, rough, var)
+    s = np.sqrt(np.maximum(var, np.float32(0.0)))
+    spread = np.float32(z * math.sqrt(2.0)) * s
+    slope_u = np.degrees(np.arctan(np.tan(np.radians(slope)) + spread / np.float32(2.0 * resolution_m)))
+    return FeatureBounds(slope_u.astype(np.float32), (step + spread).astype(np.float32),
+                         (rough + np.float32(z) * s).astype(np.float32))
+
+
 def appearance_score(class_id: ArrayLike, scores: Sequence[float]) -> Score:
     """Appearance traversability ``T_a``: the score of each cell's (or pixel's) terrain class.
 

@@ -22,7 +22,7 @@ from common.geometry import GridGeometry, check_rigid, shifted
 from common.gridmap import geometry_of
 from common.kernels import evidence
 from common.kernels.semantic import block_top, blocks_of, hits, surface, to_cells
-from common.kernels.traversability import appearance_score, fuse, geometric_score
+from common.kernels.traversability import appearance_score, feature_upper_bounds, fuse, geometric_score
 from common.messages import GridMap, SemanticImage
 from common.settings import AppearanceSettings, Tunables
 
@@ -46,20 +46,28 @@ _ID_LAYER[:N_CLASSES] = np.arange(N_CLASSES)
 
 def score_layers(elev: GridMap, class_id: np.ndarray, class_conf: np.ndarray, t: Tunables,
                  cameras_fresh: bool) -> dict[str, np.ndarray]:
-    """T_g from the features, T_a from the classes, T_f by the fusion mode (geometry alone without cameras).
+    """T_g from the features (and ``t_geometric_lower`` from the features at the 95 % bound of each cell's
+    height noise), T_a from the classes, T_f by the fusion mode (geometry alone without cameras).
 
     ``class_id`` is uint8 per cell (``UNKNOWN`` = 255 where no class is known), ``class_conf`` float32.
     """
     ly = elev.layers
     g = geometric_score(ly[L.SLOPE_DEG], ly[L.STEP_M], ly[L.ROUGHNESS_M], t.traversability)
+    if L.VARIANCE in ly:
+        b = feature_upper_bounds(ly[L.SLOPE_DEG], ly[L.STEP_M], ly[L.ROUGHNESS_M], ly[L.VARIANCE], elev.resolution)
+        t_lower = geometric_score(b.slope_deg, b.step_m, b.roughness_m, t.traversability).t_geometric
+    else:
+        t_lower = np.full(elev.shape, np.nan, np.float32)
     if cameras_fresh:
         t_a = appearance_score(class_id, t.class_score_table())
     else:
         t_a = np.full(elev.shape, np.nan, np.float32)
     f = t.fusion
-    t_f = fuse(g.t_geometric, t_a, f.mode, f.w_geometric, f.w_appearance)
+    t_g = t_lower if f.geometry == "lower_bound" else g.t_geometric
+    t_f = fuse(t_g, t_a, f.mode, f.w_geometric, f.w_appearance)
     return {L.T_SLOPE: g.t_slope, L.T_STEP: g.t_step, L.T_ROUGHNESS: g.t_roughness,
-            L.T_GEOMETRIC: g.t_geometric, L.CLASS_ID: _ID_LAYER.take(class_id), L.CLASS_CONFIDENCE: class_conf,
+            L.T_GEOMETRIC: g.t_geometric, L.T_GEOMETRIC_LOWER: t_lower, L.CLASS_ID: _ID_LAYER.take(class_id),
+            L.CLASS_CONFIDENCE: class_conf,
             L.T_APPEARANCE: t_a, L.T_FUSED: t_f}
 
 

@@ -118,3 +118,39 @@ def test_scores_leave_inputs_unchanged() -> None:
     geometric_score(slope, slope, slope, S)
     assert np.array_equal(g, T_G, equal_nan=True) and np.array_equal(a, T_A, equal_nan=True)
     assert np.array_equal(slope, [10.0, 40.0])
+
+
+def test_feature_bounds_add_the_height_noise_and_are_never_below_the_features() -> None:
+    from common.kernels.traversability import Z_95, feature_upper_bounds
+
+    slope, step, rough = np.array([10.0, 10.0, 10.0]), np.array([0.05] * 3), np.array([0.01] * 3)
+    var = np.array([0.0, 1e-4, np.nan])
+    b = feature_upper_bounds(slope, step, rough, var, 0.05)
+    np.testing.assert_allclose(b.step_m[:2], [0.05, 0.05 + Z_95 * np.sqrt(2) * 0.01], rtol=1e-5)
+    np.testing.assert_allclose(b.roughness_m[:2], [0.01, 0.01 + Z_95 * 0.01], rtol=1e-5)
+    want = np.degrees(np.arctan(np.tan(np.radians(10.0)) + Z_95 * np.sqrt(2) * 0.01 / 0.1))
+    np.testing.assert_allclose(b.slope_deg[:2], [10.0, want], rtol=1e-5)
+    assert all(np.isnan(a[2]) for a in b)  # unknown variance: unknown bound
+
+
+def test_the_lower_bound_score_keeps_unsure_cells_from_looking_traversable() -> None:
+    from common import layers as L
+    from common.messages import GridMap
+    from common.settings import Tunables
+    from services.fuser.fusion import score_layers
+
+    shape = (3, 3)
+    flat = np.zeros(shape, np.float32)
+    var = np.full(shape, 1e-6, np.float32)
+    var[1, 1] = 0.01  # 10 cm of height noise: its features could be far worse than they look
+    m = GridMap(stamp_ns=1, frame_id="odom", resolution=0.05, origin=(0.0, 0.0), shape=shape, robot_xy=(0.0, 0.0),
+                seq=1, layers={L.ELEVATION: flat, L.VARIANCE: var, L.SLOPE_DEG: flat, L.STEP_M: flat,
+                               L.ROUGHNESS_M: flat})
+    cid, conf = np.full(shape, 255, np.uint8), np.full(shape, np.nan, np.float32)
+    t = Tunables()
+    est = score_layers(m, cid, conf, t, cameras_fresh=False)
+    assert est[L.T_GEOMETRIC][1, 1] == 1.0 and est[L.T_GEOMETRIC_LOWER][1, 1] == 0.0  # vetoed at its bound
+    assert est[L.T_GEOMETRIC_LOWER][0, 0] > 0.95 and est[L.T_FUSED][1, 1] == 1.0
+    low = score_layers(m, cid, conf, t.model_copy(update={"fusion": t.fusion.model_copy(
+        update={"geometry": "lower_bound"})}), cameras_fresh=False)
+    assert low[L.T_FUSED][1, 1] == 0.0 and low[L.T_FUSED][0, 0] == low[L.T_GEOMETRIC_LOWER][0, 0]

@@ -32,6 +32,7 @@ class Accuracy:
     coverable: int = 0
     agree: int = 0
     compared: int = 0
+    overconfident: int = 0
     patches: dict[str, list[dict[str, float]]] = field(default_factory=lambda: defaultdict(list))
 
     def add(self, geom: GridGeometry, layers: dict[str, NDArray[np.float32]], truth: Truth,
@@ -53,7 +54,9 @@ class Accuracy:
         if L.T_FUSED in layers:
             both = np.isfinite(layers[L.T_FUSED]) & np.isfinite(truth.t_fused) & near
             self.compared += int(both.sum())
-            self.agree += int(((layers[L.T_FUSED][both] > 0.5) == (truth.t_fused[both] > 0.5)).sum())
+            mapped_ok, true_ok = layers[L.T_FUSED][both] > 0.5, truth.t_fused[both] > 0.5
+            self.agree += int((mapped_ok == true_ok).sum())
+            self.overconfident += int((mapped_ok & ~true_ok).sum())
         for p in patches:
             self._patch(p, x, y, layers, truth)
 
@@ -83,6 +86,8 @@ class Accuracy:
             "snapshots": self.snapshots,
             "coverage": self.covered / max(self.coverable, 1),
             "traversability_agreement": self.agree / max(self.compared, 1) if self.compared else None,
+            # cells the map calls traversable (t_fused > 0.5) where the truth does not, of those compared
+            "overconfident": self.overconfident / max(self.compared, 1) if self.compared else None,
             "patches": {name: {k: round(float(np.median([s[k] for s in snaps])), 3) for k in snaps[0]}
                         for name, snaps in self.patches.items()},
         }
