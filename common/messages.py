@@ -347,7 +347,11 @@ def unpack(payload: bytes | bytearray | memoryview) -> object:
 def decode(payload: bytes | bytearray | memoryview, cls: type[M]) -> M:
     """Deserialise and check one payload as ``cls``; raises DecodeError, and only DecodeError, for any
     input (an unforeseen failure deep in a check is reported as kind ``invalid``)."""
-    m = unpack(payload)
+    return _from_dict_checked(unpack(payload), cls)
+
+
+def _from_dict_checked(m: object, cls: type[M]) -> M:
+    """:func:`from_dict`, with any unforeseen failure of a check reported as DecodeError kind ``invalid``."""
     try:
         return from_dict(m, cls)
     except DecodeError:
@@ -363,9 +367,4 @@ def decode_any(payload: bytes | bytearray | memoryview) -> Message:
     cls = MESSAGE_TYPES.get(schema[4:]) if isinstance(schema, str) and schema.startswith("tta/") else None
     if cls is None:
         raise DecodeError("schema", sorted("tta/" + s for s in MESSAGE_TYPES), schema, "schema")
-    try:
-        return from_dict(m, cls)
-    except DecodeError:
-        raise
-    except (TypeError, ValueError, KeyError, IndexError, OverflowError, MemoryError) as e:
-        raise DecodeError(cls.SCHEMA, "a well-formed message", f"{type(e).__name__}: {e}", "invalid") from None
+    return _from_dict_checked(m, cls)

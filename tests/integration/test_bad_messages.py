@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
 from pathlib import Path
 
 import msgpack
@@ -20,40 +19,20 @@ from common.geometry import GridGeometry, translation
 from common.kernels.features import compute_features
 from common.messages import GridMap, Health, Image, PointCloud, StereoPair, encode, to_dict
 from common.transport import MSGPACK
-from services.fuser.service import Fuser
-from services.fuser.settings import FuserParams, FuserSettings
 from services.mapper.service import Mapper
 from services.mapper.settings import MapperSettings
-from services.segmenter.service import Segmenter
-from services.segmenter.settings import SegmenterParams, SegmenterSettings
 from tests.conftest import wait_for, zenoh_settings
+from tests.integration.fleet import Fleet, start_fleet
 
 ROOT = Path(__file__).resolve().parents[2]
 R = "robot"
 
 
-@dataclass
-class Fleet:
-    mapper: Mapper
-    segmenter: Segmenter
-    fuser: Fuser
-    put: Callable[[str, bytes], None]
-
-
 @pytest.fixture
 def fleet(client: Callable[[], zenoh.Session], router_endpoint: str, tmp_path: Path) -> Iterator[Fleet]:
-    z = zenoh_settings(router_endpoint)
-    m = Mapper(client(), MapperSettings(zenoh=z, health_period_s=0.2))
-    s = Segmenter(client(), SegmenterSettings(zenoh=z, health_period_s=0.2, segmenter=SegmenterParams(
-        model_path=ROOT / "models" / "prototype.onnx")))
-    f = Fuser(client(), FuserSettings(zenoh=z, health_period_s=0.2, http={"port": 0},
-                                      fuser=FuserParams(state_path=tmp_path / "t.json")))
-    for svc in (m, s, f):
-        svc.start()
-    pub = client()
-    yield Fleet(m, s, f, lambda key, payload: pub.put(key, payload, encoding=MSGPACK))
-    for svc in (m, s, f):
-        svc.stop()
+    f = start_fleet(client, router_endpoint, tmp_path)
+    yield f
+    f.stop()
 
 
 def cloud(z: float = 0.0) -> PointCloud:

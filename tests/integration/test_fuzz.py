@@ -16,7 +16,6 @@ import os
 import time
 from collections import Counter
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -47,16 +46,9 @@ from common.messages import (
     to_dict,
 )
 from common.settings import Tunables
-from common.transport import MSGPACK
-from services.fuser.service import Fuser
-from services.fuser.settings import FuserParams, FuserSettings
-from services.mapper.service import Mapper
-from services.mapper.settings import MapperSettings
 from services.runtime import Service
-from services.segmenter.service import Segmenter
-from services.segmenter.settings import SegmenterParams, SegmenterSettings
-from tests.conftest import zenoh_settings
 from tests.contract.examples import examples
+from tests.integration.fleet import Fleet, start_fleet
 
 log = logging.getLogger(__name__)
 pytestmark = pytest.mark.slow
@@ -64,32 +56,6 @@ ROOT = Path(__file__).resolve().parents[2]
 R = "robot"
 N = int(os.environ.get("TTA_FUZZ_EXAMPLES", "5000"))
 EX = examples()
-
-
-@dataclass
-class Fleet:
-    mapper: Mapper
-    segmenter: Segmenter
-    fuser: Fuser
-    put: Callable[[str, bytes], None]
-
-
-def start_fleet(client: Callable[[], zenoh.Session], endpoint: str, tmp: Path) -> Fleet:
-    z = zenoh_settings(endpoint)
-    m = Mapper(client(), MapperSettings(zenoh=z, health_period_s=0.5))
-    s = Segmenter(client(), SegmenterSettings(zenoh=z, health_period_s=0.5, segmenter=SegmenterParams(
-        model_path=ROOT / "models" / "prototype.onnx")))
-    f = Fuser(client(), FuserSettings(zenoh=z, health_period_s=0.5, http={"port": 0},
-                                      fuser=FuserParams(state_path=tmp / "tunables.json")))
-    for svc in (m, s, f):
-        svc.start()
-    pub = client()
-    return Fleet(m, s, f, lambda key, payload: pub.put(key, payload, encoding=MSGPACK))
-
-
-def stop_fleet(fl: Fleet) -> None:
-    for svc in (fl.mapper, fl.segmenter, fl.fuser):
-        svc.stop()
 
 
 # --- what is sent --------------------------------------------------------------------------------
@@ -248,6 +214,11 @@ def fuzz(fl: Fleet, cls: type[Message], services: list[Service], key_of: Callabl
     send()
 
 
+def _dir(p: Path) -> Path:
+    p.mkdir(parents=True, exist_ok=True)
+    return p
+
+
 @pytest.fixture
 def endpoints(client: Callable[[], zenoh.Session], router_endpoint: str) -> Iterator[tuple[Callable[[], zenoh.Session],
                                                                                           str]]:
@@ -257,13 +228,13 @@ def endpoints(client: Callable[[], zenoh.Session], router_endpoint: str) -> Iter
 def test_malformed_messages_on_every_key_change_nothing(endpoints: tuple[Callable[[], zenoh.Session], str],
                                                         tmp_path: Path) -> None:
     client, endpoint = endpoints
-    ref = start_fleet(client, endpoint, tmp_path / "a")
+    ref = start_fleet(client, endpoint, _dir(tmp_path / "a"), health_period_s=0.5)
     try:
         ref_maps = drive(ref, good_drive())
     finally:
-        stop_fleet(ref)
+        ref.stop()
 
-    fl = start_fleet(client, endpoint, tmp_path / "b")
+    fl = start_fleet(client, endpoint, _dir(tmp_path / "b"), health_period_s=0.5)
     try:
         sent: Counter[str] = Counter()
         for family, (cls, services, key_of) in families(fl).items():
@@ -291,4 +262,4 @@ def test_malformed_messages_on_every_key_change_nothing(endpoints: tuple[Callabl
             assert time.monotonic() < deadline, "the segmenter did not segment a good image after the fuzzing"
             time.sleep(0.01)
     finally:
-        stop_fleet(fl)
+        fl.stop()

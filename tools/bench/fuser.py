@@ -76,7 +76,8 @@ def bench_kernel(repeat: int) -> dict[str, float]:
     return {"fuse_200x200_3cams_640x360_ms": fast, "fuse_reference_per_cell_ms": ref, "fuse_speedup_x": ref / fast}
 
 
-def _wait_map(api: str, timeout_s: float = 60.0) -> None:
+def wait_for_fused(api: str, timeout_s: float = 60.0) -> None:
+    """Wait until ``api`` serves a fused map; RuntimeError after ``timeout_s``."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         try:
@@ -93,7 +94,7 @@ def bench_system(requests: int, concurrency: int, e2e_s: float) -> dict[str, flo
     system = start_system()
     fig: dict[str, float] = {}
     try:
-        _wait_map(system.api)
+        wait_for_fused(system.api)
         fig.update(_e2e(system.router, e2e_s))
         fig.update(_rest_load(system.api, requests, concurrency))
     finally:

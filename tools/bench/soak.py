@@ -28,6 +28,7 @@ from common.messages import GridMap, decode
 from common.settings import ZenohSettings
 from common.timing import percentile
 from common.transport import open_session
+from tools.bench.fuser import wait_for_fused
 from tools.launch import System, start_system
 
 SERVICES = ("fuser", "mapper", "segmenter", "sim", "router")
@@ -110,25 +111,13 @@ def _dropped(api: str) -> dict[str, int]:
     return {name: int(s.get("counters", {}).get("dropped", 0)) for name, s in body.get("services", {}).items()}
 
 
-def _wait_for_fused(api: str, timeout_s: float = 120.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        try:
-            if httpx.get(api + "/maps/fused?layers=t_fused", timeout=2.0).status_code == 200:
-                return
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.5)
-    raise RuntimeError("no fused map within the timeout")
-
-
 def soak(minutes: int, minute_s: float = 60.0, progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Run the system ``minutes`` windows of ``minute_s`` seconds; the per-window series."""
     system: System = start_system()
     series: dict[str, Any] = {"latency_p50_ms": [], "latency_p99_ms": [], "samples": [],
                               "rss_mb": {}, "cpu_share": {}, "dropped": {}}
     try:
-        _wait_for_fused(system.api)
+        wait_for_fused(system.api, timeout_s=120.0)
         procs = {n: Process(n, pid) for n, pid in _children(system.proc.pid).items()}
         clk = os.sysconf("SC_CLK_TCK")
         lat = Latency()
