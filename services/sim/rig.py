@@ -22,7 +22,7 @@ from services.sim.lidar import Vlp16, lidar_scan
 from services.sim.odometry import Drift
 from services.sim.route import Vehicle
 from services.sim.settings import MOUNT_YAW_DEG, CameraParams, SimParams
-from services.sim.world import World, default_world
+from services.sim.world import World, make_world
 
 F64 = NDArray[np.float64]
 #: Stream ids in the noise seeds.
@@ -62,21 +62,22 @@ def camera_model(p: CameraParams) -> CameraModel:
 
 
 class Rig:
-    """The vehicle, its sensors and the world they see."""
+    """The vehicle, its sensors and the world they see: ``world``, or else the course, seed and resolution
+    of ``params`` (:func:`~services.sim.world.make_world`); the vehicle drives that world's lap."""
 
     def __init__(self, params: SimParams, world: World | None = None) -> None:
         self.params = params
-        self.world = world if world is not None else default_world(params.seed, params.world_resolution_m)
+        self.world = world if world is not None else make_world(params.course, params.seed, params.world_resolution_m)
         self.scene = self.world.scene()
         terrain = self.world.terrain
-        self.vehicle = Vehicle(terrain.ride_m, terrain.geometry, params.speed_mps, params.start_s_m)
+        self.vehicle = Vehicle(terrain.ride_m, terrain.geometry, params.speed_mps, params.start_s_m, self.world.lap)
         o = params.odom
         self.drift = Drift(self.vehicle.lap.planar, params.seed, o.drift_xy_m_per_sqrt_m,
                            math.radians(o.drift_yaw_deg_per_sqrt_m), o.step_m)
         lp = params.lidar
         self.lidar = Vlp16(lp.n_beams, lp.min_elevation_deg, lp.max_elevation_deg, lp.azimuth_step_deg,
                            lp.max_range_m, lp.range_sigma_m)
-        self.T_base_lidar = lidar_mount(lp.mount_height_m)
+        self.T_base_lidar = lidar_mount(params.lidar_height_m)
         self.camera = camera_model(params.camera)
         self.cameras: list[str] = list(params.camera.names)
         self.T_base_camera: dict[str, F64] = {n: camera_mount(n, params.camera) for n in self.cameras}

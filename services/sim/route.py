@@ -5,11 +5,13 @@ counter-clockwise from the start of the south lane: +x along the south lane, +y 
 along the north lane (meeting the ramp edge and the stair step head-on), -y down the west leg. The base
 frame rides on the terrain (:class:`Vehicle`): its height is the ride surface (the ground averaged over
 the vehicle's footprint) and its z axis the normal of that surface, so it pitches on slopes and edges.
+Another course passes its own pieces (:func:`rounded_rect_pieces`, :mod:`services.sim.courses.blocks`).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,8 +25,9 @@ F64 = NDArray[np.float64]
 
 
 @dataclass(frozen=True)
-class _Piece:
-    """A straight (``radius`` 0) or a left-turning quarter arc of the lap, starting at ``s0`` [m]."""
+class Piece:
+    """A straight (``radius`` 0) or a left-turning arc of the lap, starting at ``s0`` [m] from ``start``
+    (x, y) [m] with ``heading`` [rad], ``length`` [m] long."""
 
     s0: float
     length: float
@@ -33,31 +36,34 @@ class _Piece:
     radius: float = 0.0
 
 
-def _pieces() -> tuple[_Piece, ...]:
-    x0, y0, x1, y1 = C.ROUTE_RECT
-    r = C.ROUTE_CORNER_RADIUS_M
+def rounded_rect_pieces(rect: tuple[float, float, float, float], r: float) -> tuple[Piece, ...]:
+    """The pieces of a counter-clockwise lap round ``rect`` (x0, y0, x1, y1) [m] with corners of radius
+    ``r`` [m], starting where the south side's straight begins, facing +x."""
+    x0, y0, x1, y1 = rect
     straights = ((x0 + r, y0, 0.0, x1 - x0 - 2 * r), (x1, y0 + r, math.pi / 2, y1 - y0 - 2 * r),
                  (x1 - r, y1, math.pi, x1 - x0 - 2 * r), (x0, y1 - r, -math.pi / 2, y1 - y0 - 2 * r))
-    out: list[_Piece] = []
+    out: list[Piece] = []
     s = 0.0
     for sx, sy, heading, length in straights:
-        out.append(_Piece(s, length, (sx, sy), heading))
+        out.append(Piece(s, length, (sx, sy), heading))
         s += length
         ex, ey = sx + length * math.cos(heading), sy + length * math.sin(heading)
-        out.append(_Piece(s, math.pi / 2 * r, (ex, ey), heading, r))
+        out.append(Piece(s, math.pi / 2 * r, (ex, ey), heading, r))
         s += math.pi / 2 * r
     return tuple(out)
 
 
 class Lap:
-    """The closed route, parametrised by the distance driven ``s`` [m] (wrapping every :attr:`length_m`)."""
+    """The closed route, parametrised by the distance driven ``s`` [m] (wrapping every :attr:`length_m`):
+    ``pieces`` end to end, by default the first course's lap round :data:`services.sim.course.ROUTE_RECT`."""
 
-    def __init__(self) -> None:
-        self.pieces = _pieces()
+    def __init__(self, pieces: Sequence[Piece] | None = None) -> None:
+        self.pieces = (tuple(pieces) if pieces is not None
+                       else rounded_rect_pieces(C.ROUTE_RECT, C.ROUTE_CORNER_RADIUS_M))
         last = self.pieces[-1]
         self.length_m = last.s0 + last.length
 
-    def _piece(self, s: float) -> tuple[_Piece, float]:
+    def _piece(self, s: float) -> tuple[Piece, float]:
         s = s % self.length_m
         for p in self.pieces:
             if s < p.s0 + p.length:
@@ -111,13 +117,14 @@ def ride_pose(ride: NDArray[np.float32], geom: GridGeometry, x: float, y: float,
 
 
 class Vehicle:
-    """The vehicle driving the lap at ``speed_mps`` from ``start_s_m`` along it, on the ride surface."""
+    """The vehicle driving ``lap`` (default: the first course's) at ``speed_mps`` from ``start_s_m`` along
+    it, on the ride surface."""
 
     def __init__(self, ride: NDArray[np.float32], geom: GridGeometry, speed_mps: float = 0.5,
-                 start_s_m: float = 0.0) -> None:
+                 start_s_m: float = 0.0, lap: Lap | None = None) -> None:
         if speed_mps < 0:
             raise ConfigError(f"speed must be >= 0, got {speed_mps}")
-        self.lap = Lap()
+        self.lap = lap if lap is not None else Lap()
         self.ride, self.geom = ride, geom
         self.speed_mps = speed_mps
         self.start_s_m = start_s_m

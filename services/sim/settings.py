@@ -13,6 +13,7 @@ from pydantic import BaseModel, ConfigDict, Field, computed_field, model_validat
 from common.errors import ConfigError
 from common.keys import CHUNK_PATTERN
 from common.settings import ServiceSettings
+from services.sim.courses import EXTENTS, CourseName
 from services.sim.faults import Faults, stream_names
 from services.sim.terrain import course_geometry
 
@@ -90,6 +91,9 @@ class SimParams(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     seed: int = Field(0, ge=0, description="seed of the world and of every noise source")
+    course: CourseName = Field("lanes", description="the terrain course: lanes (the first) or blocks")
+    sensor_height_m: float | None = Field(None, ge=0.5, le=1.5,
+                                          description="LiDAR mast height [m]; None = lidar.mount_height_m (0.8)")
     rate_hz: float = Field(10.0, gt=0.0, le=50.0, description="LiDAR scan and odometry rate [Hz]")
     # 3 Hz each: with the segmenter, mapper and fuser on 2 cores, 5 Hz each overloads the machine
     # (docs/simulator.md, "Timings")
@@ -106,10 +110,15 @@ class SimParams(BaseModel):
     def _check(self) -> SimParams:
         try:
             self.faults()
-            course_geometry(self.world_resolution_m)
+            course_geometry(self.world_resolution_m, EXTENTS[self.course])
         except ConfigError as e:
             raise ValueError(str(e)) from e
         return self
+
+    @property
+    def lidar_height_m(self) -> float:
+        """Height of the LiDAR above the base frame [m]: ``sensor_height_m`` when set, else the mount's."""
+        return self.sensor_height_m if self.sensor_height_m is not None else self.lidar.mount_height_m
 
     def faults(self) -> Faults:
         """The fault windows of ``drop``; raises ConfigError on a bad spec or stream."""

@@ -228,12 +228,14 @@ def _albedo(rng: np.random.Generator, shape: tuple[int, int], res: float) -> NDA
     return np.round(mix * 127).astype(np.int8)
 
 
-def course_geometry(resolution_m: float) -> GridGeometry:
-    """The grid over :data:`COURSE` with cells of ``resolution_m`` (which must divide it)."""
-    x0, y0, x1, y1 = C.COURSE
+def course_geometry(resolution_m: float,
+                    extent: tuple[float, float, float, float] = C.COURSE) -> GridGeometry:
+    """The grid over ``extent`` (x0, y0, x1, y1) [m] (default :data:`COURSE`, the first course's) with
+    cells of ``resolution_m`` (which must divide it)."""
+    x0, y0, x1, y1 = extent
     nx, ny = round((x1 - x0) / resolution_m), round((y1 - y0) / resolution_m)
     if abs(nx * resolution_m - (x1 - x0)) > 1e-6 or abs(ny * resolution_m - (y1 - y0)) > 1e-6:
-        raise ConfigError(f"resolution {resolution_m} m does not divide the course {C.COURSE}")
+        raise ConfigError(f"resolution {resolution_m} m does not divide the course {extent}")
     return GridGeometry(resolution_m, (nx, ny), (x0 + resolution_m / 2, y0 + resolution_m / 2))
 
 

@@ -1,6 +1,7 @@
 """The simulated world: the static course (:mod:`services.sim.terrain`) plus the walking person, with the
 ground-truth accessors the accuracy harness uses and a mutable :class:`Scene` the sensors render.
 
+Two courses (:mod:`services.sim.courses`), built by :func:`make_world`; :func:`default_world` is the first.
 Frames follow REP-103: ``odom`` x forward, y left, z up [m]; the course frame is ``odom``. Heights are the
 top surface of a 2.5-D heightfield of flat-topped cells (obstacles are raised blocks in it), indexed
 ``[ix, iy]`` on ``World.geometry`` (docs/conventions.md). Outside the course the ground is z = 0, lawn.
@@ -14,9 +15,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from common.classes import TerrainClass
+from common.errors import ConfigError
 from common.geometry import GridGeometry
 from services.sim import course as C
+from services.sim.courses import CourseName, blocks
+from services.sim.courses.blocks_terrain import build_blocks_terrain
 from services.sim.raycast import Field
+from services.sim.route import Lap
 from services.sim.terrain import Terrain, build_terrain
 
 F32 = NDArray[np.float32]
@@ -26,12 +31,13 @@ ArrayLike = NDArray[np.floating] | float
 
 
 class World:
-    """The course for one seed: static rasters, the patches and the person, all functions of time ``t``
-    [s since the simulation started]."""
+    """The course for one seed: static rasters, the patches, the person and the lap driven (``lap``,
+    default the first course's), all functions of time ``t`` [s since the simulation started]."""
 
-    def __init__(self, terrain: Terrain, walker: C.Walker = C.WALKER) -> None:
+    def __init__(self, terrain: Terrain, walker: C.Walker = C.WALKER, lap: Lap | None = None) -> None:
         self.terrain = terrain
         self.walker = walker
+        self.lap = lap if lap is not None else Lap()
 
     @property
     def geometry(self) -> GridGeometry:
@@ -146,3 +152,20 @@ class Scene:
 def default_world(seed: int = 0, resolution_m: float = 0.02) -> World:
     """The course built for ``seed`` at ``resolution_m`` [m/cell] (cached: building takes ~0.3 s at 2 cm)."""
     return World(build_terrain(seed, resolution_m))
+
+
+@lru_cache(maxsize=4)
+def _blocks_world(seed: int, resolution_m: float) -> World:
+    lay = blocks.layout(seed)
+    return World(build_blocks_terrain(seed, resolution_m), lay.walker, Lap(blocks.route_pieces()))
+
+
+def make_world(course: CourseName = "lanes", seed: int = 0, resolution_m: float = 0.02) -> World:
+    """The world of ``course`` for ``seed`` at ``resolution_m`` [m/cell] (cached): ``"lanes"`` is
+    ``default_world(seed, resolution_m)`` (the same object the rig uses), ``"blocks"`` the second course,
+    with its own lap and person (~0.2 s to build at 2 cm)."""
+    if course == "lanes":
+        return default_world(seed, resolution_m)
+    if course == "blocks":
+        return _blocks_world(seed, resolution_m)
+    raise ConfigError(f"unknown course {course!r}")
