@@ -26,6 +26,7 @@ from services.mapper.core import MapBuilder
 from services.mapper.settings import MapperParams
 from services.segmenter.core import FrameSegmenter, load_slots
 from services.segmenter.settings import SegmenterParams
+from services.sim.courses import CourseName as Course
 from services.sim.rig import Capture, Rig
 from services.sim.settings import OdomParams, SimParams
 from tools.evaluation.metrics import Accuracy
@@ -67,12 +68,13 @@ def _events(rig: Rig, sim: SimParams, duration_s: float) -> list[tuple[float, st
 
 def drive(seed: int = 0, start_s_m: float = 21.0, duration_s: float = 28.0, stereo_depth: bool = True,
           snapshot_every_s: float = 1.0, keep_points: bool = False, tunables: Tunables | None = None,
-          params: MapperParams | None = None, segmenter: SegmenterParams | None = None) -> Run:
+          params: MapperParams | None = None, segmenter: SegmenterParams | None = None,
+          course: Course = "lanes", sensor_height_m: float | None = None) -> Run:
     """Drive ``duration_s`` [s] from ``start_s_m`` [m along the lap] with exact odometry; integrate every
     LiDAR scan (and, with ``stereo_depth``, every camera depth image), segment every camera image with
     the slots of ``segmenter`` (default: the segmenter service's), and score the fused map every
-    ``snapshot_every_s``."""
-    sim = SimParams(seed=seed, start_s_m=start_s_m,
+    ``snapshot_every_s``, on the simulator's ``course`` with the LiDAR mast at ``sensor_height_m``."""
+    sim = SimParams(seed=seed, start_s_m=start_s_m, course=course, sensor_height_m=sensor_height_m,
                     odom=OdomParams(drift_xy_m_per_sqrt_m=0.0, drift_yaw_deg_per_sqrt_m=0.0))
     rig = Rig(sim)
     p = (params or MapperParams()).model_copy(update={"depth_inputs": stereo_depth})
@@ -119,11 +121,12 @@ def _score(fused: GridMap, rig: Rig, t: Tunables, p: MapperParams, t_s: float, r
 
 
 def evaluate(seed: int = 0, duration_s: float = 28.0, start_s_m: float = 21.0,
-             segmenter: SegmenterParams | None = None) -> dict[str, object]:
+             segmenter: SegmenterParams | None = None, course: Course = "lanes") -> dict[str, object]:
     """LiDAR-only and LiDAR + stereo runs over the same drive; their summaries side by side."""
-    out: dict[str, object] = {"seed": seed, "duration_s": duration_s, "start_s_m": start_s_m}
+    out: dict[str, object] = {"seed": seed, "duration_s": duration_s, "start_s_m": start_s_m, "course": course}
     for name, stereo in (("lidar", False), ("lidar_stereo", True)):
         t0 = time.perf_counter()
-        out[name] = drive(seed, start_s_m, duration_s, stereo_depth=stereo, segmenter=segmenter).summary()
+        out[name] = drive(seed, start_s_m, duration_s, stereo_depth=stereo, segmenter=segmenter,
+                          course=course).summary()
         out[name + "_wall_s"] = round(time.perf_counter() - t0, 1)
     return out

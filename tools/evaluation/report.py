@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from services.segmenter.settings import SegmenterParams
-from services.sim.world import default_world
+from services.sim.world import make_world
 from tools.evaluation.harness import evaluate
 
 #: Beycimen et al., Table 7, near field: LiDAR only vs LiDAR + stereo (fused) MAE.
@@ -38,7 +38,7 @@ def table7(res: dict[str, Any]) -> str:
 
 
 def table8(res: dict[str, Any], seed: int) -> str:
-    nominal = {p.name: p for p in default_world(seed).patches()}
+    nominal = {p.name: p for p in make_world(res.get("course", "lanes"), seed).patches()}
     lines = ["Per patch: nominal | true on the map grid | LiDAR | LiDAR + stereo "
              "(step = p95 of step_m, roughness and slope = medians over the patch)",
              f"{'patch':18s} {'step cm':>32s} {'roughness cm':>32s} {'slope deg':>32s}"]
@@ -62,6 +62,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--live", action="store_true",
                     help="start the whole system (tta up) with the simulator and score the maps it publishes, "
                          "in real time; default: the same processing in simulated time, in this process")
+    ap.add_argument("--course", choices=["lanes", "blocks"], default="lanes",
+                    help="the simulator's course: lanes (the first) or blocks (the second, docs/simulator.md)")
     ap.add_argument("--model", type=Path, metavar="ONNX",
                     help="one segmentation model for every slot (e.g. models/prototype.onnx, the nearest-colour "
                          "lookup); default: the segmenter's configured slots and density switch")
@@ -75,6 +77,6 @@ def main(argv: Sequence[str] | None = None) -> int:
             res[name] = run_live(a.seed, a.duration, a.start, depth,
                                  {"TTA_SEGMENTER__MODEL_PATH": str(a.model.resolve())} if a.model else None)
     else:
-        res = evaluate(a.seed, a.duration, a.start, segmenter)
+        res = evaluate(a.seed, a.duration, a.start, segmenter, a.course)
     sys.stdout.write(table7(res) + "\n\n" + table8(res, a.seed) + "\n" + json.dumps(res) + "\n")
     return 0
