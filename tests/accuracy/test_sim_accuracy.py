@@ -125,3 +125,14 @@ def test_stereo_fills_the_near_field(lidar_run: Run, stereo_run: Run) -> None:
     assert share_b > share_a
 
 
+
+
+def test_every_snapshot_is_also_scored_for_the_plain_mean_on_the_same_cells(lidar_run: Run) -> None:
+    """The reference row of tta eval: the plain per-cell inverse-variance mean of the same points, scored on
+    the same snapshots; it knows the cells the points fell in, a superset of what the map keeps."""
+    m, ref = lidar_run.accuracy.summary(), lidar_run.reference.summary()
+    log.info("near-field MAE, map: %s; plain mean: %s", m["mae"], ref["mae"])
+    assert ref["snapshots"] == m["snapshots"] > 20
+    for feat in ("step_cm", "roughness_cm", "slope_deg"):
+        assert all(np.isfinite(ref["mae"][feat][:3]))
+    assert ref["coverage"] >= m["coverage"] - 0.02  # no clearing, no gating: it keeps every cell it saw

@@ -17,20 +17,23 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from common import layers as L
 from common.geometry import GridGeometry
 from common.gridmap import geometry_of
-from common.messages import GridMap
+from common.messages import GridMap, Image, PointCloud
 from common.settings import ServiceSettings, Tunables
 from services.fuser.fusion import Fusion
-from services.mapper.core import MapBuilder
+from services.mapper.core import MapBuilder, features, stream_of
 from services.mapper.settings import MapperParams
 from services.segmenter.core import FrameSegmenter, load_slots
 from services.segmenter.settings import SegmenterParams
+from services.sim.courses import EXTENTS
 from services.sim.courses import CourseName as Course
 from services.sim.rig import Capture, Rig
 from services.sim.settings import OdomParams, SimParams
 from tools.evaluation.metrics import Accuracy
 from tools.evaluation.truth import truth_on
+from tools.reference_maps import RunningMean
 
 
 @dataclass(frozen=True)
@@ -49,12 +52,15 @@ class Run:
     number of camera frames each tier of the density switch segmented."""
 
     accuracy: Accuracy
+    reference: Accuracy = field(default_factory=Accuracy)
+    """The same snapshots scored for the plain per-cell inverse-variance mean of every point."""
     snapshots: list[Snapshot] = field(default_factory=list)
     points: list[NDArray[np.float32]] = field(default_factory=list)
     tiers: Counter[str] = field(default_factory=Counter)
 
     def summary(self) -> dict[str, object]:
-        return {**self.accuracy.summary(), "tiers": dict(sorted(self.tiers.items()))}
+        return {**self.accuracy.summary(), "tiers": dict(sorted(self.tiers.items())),
+                "reference": self.reference.summary()}
 
 
 def _events(rig: Rig, sim: SimParams, duration_s: float) -> list[tuple[float, str, str]]:
@@ -69,17 +75,23 @@ def _events(rig: Rig, sim: SimParams, duration_s: float) -> list[tuple[float, st
 def drive(seed: int = 0, start_s_m: float = 21.0, duration_s: float = 28.0, stereo_depth: bool = True,
           snapshot_every_s: float = 1.0, keep_points: bool = False, tunables: Tunables | None = None,
           params: MapperParams | None = None, segmenter: SegmenterParams | None = None,
-          course: Course = "lanes", sensor_height_m: float | None = None) -> Run:
+          course: Course = "lanes", sensor_height_m: float | None = None, speed_mps: float | None = None) -> Run:
     """Drive ``duration_s`` [s] from ``start_s_m`` [m along the lap] with exact odometry; integrate every
     LiDAR scan (and, with ``stereo_depth``, every camera depth image), segment every camera image with
     the slots of ``segmenter`` (default: the segmenter service's), and score the fused map every
-    ``snapshot_every_s``, on the simulator's ``course`` with the LiDAR mast at ``sensor_height_m``."""
+    ``snapshot_every_s``, on the simulator's ``course`` with the LiDAR mast at ``sensor_height_m``, driving
+    at ``speed_mps`` (0: standing still; None: the simulator's default). Every snapshot is scored for the
+    map and, on the same cells, for the plain per-cell mean of every point integrated (``Run.reference``)."""
+    extra = {} if speed_mps is None else {"speed_mps": speed_mps}
     sim = SimParams(seed=seed, start_s_m=start_s_m, course=course, sensor_height_m=sensor_height_m,
-                    odom=OdomParams(drift_xy_m_per_sqrt_m=0.0, drift_yaw_deg_per_sqrt_m=0.0))
+                    odom=OdomParams(drift_xy_m_per_sqrt_m=0.0, drift_yaw_deg_per_sqrt_m=0.0), **extra)
     rig = Rig(sim)
     p = (params or MapperParams()).model_copy(update={"depth_inputs": stereo_depth})
     t = tunables or Tunables()
     builder = MapBuilder(p)
+    x0, y0, x1, y1 = EXTENTS[course]
+    margin = max(p.elevation.length_m) / 2  # the map reaches this far past the course's edge
+    mean = RunningMean((x0 - margin, y0 - margin, x1 + margin, y1 + margin), p.elevation.resolution_m)
     seg = FrameSegmenter(load_slots(segmenter or SegmenterParams()), t.segmenter)
     fusion = Fusion(ServiceSettings().stale_after_s)
     run = Run(Accuracy())
@@ -89,44 +101,59 @@ def drive(seed: int = 0, start_s_m: float = 21.0, duration_s: float = 28.0, ster
     for t_s, kind, cam in _events(rig, sim, duration_s):
         cap = Capture(t_s, int(1e9) + int(t_s * 1e9))
         builder.odometry(rig.odometry(cap), t_s)
+        msg: PointCloud | Image
         if kind == "lidar":
-            cloud = rig.cloud(cap)
-            done = builder.add(cloud, t_s)
+            msg = rig.cloud(cap)
+            m = builder.measure(msg)
             if keep_points:
-                m = builder.measure(cloud)
                 run.points.append(m.points if m is not None else np.empty((0, 3), np.float32))
         else:
-            img = rig.image(cam, cap)
-            done = builder.add(img, t_s) if builder.wants(img) else None
+            img = msg = rig.image(cam, cap)
+            m = builder.measure(img) if builder.wants(img) else None
             sem = seg.segment(img, t_s)
             run.tiers[sem.tier] += 1
             fusion.add_semantic(sem, t_s)
+        done = None  # MapBuilder.add, in its two steps, so the reference gets the same points
+        if m is not None and len(m.points):
+            done = builder.integrate(m, stream_of(msg), msg.stamp_ns, t_s)
+            mean.add(m.points, m.variance)
         if done is not None and done.changed:
             elevation = builder.snapshot(t_s)
         if elevation is not None:
             fused = fusion.fuse(elevation, t, t_s)
         if t_s >= next_snapshot and fused is not None:
             next_snapshot += snapshot_every_s
-            _score(fused, rig, t, p, t_s, run, keep_points)
+            _score(fused, rig, t, p, t_s, run, keep_points, mean)
     return run
 
 
-def _score(fused: GridMap, rig: Rig, t: Tunables, p: MapperParams, t_s: float, run: Run, keep: bool) -> None:
+def _score(fused: GridMap, rig: Rig, t: Tunables, p: MapperParams, t_s: float, run: Run, keep: bool,
+           mean: RunningMean) -> None:
     g = geometry_of(fused)
     layers = dict(fused.layers)
     truth = truth_on(g, rig.world, t_s, t, p.step_radius_cells, p.roughness_radius_cells, p.slope_radius_cells)
     run.accuracy.add(g, layers, truth, fused.robot_xy, rig.world.patches())
+    ref = mean.elevation_on(g)
+    run.reference.add(g, {L.ELEVATION: ref, **features(ref, g.resolution_m, p)}, truth, fused.robot_xy,
+                      rig.world.patches())
     if keep:
         run.snapshots.append(Snapshot(t_s, g, layers, fused.robot_xy))
 
 
 def evaluate(seed: int = 0, duration_s: float = 28.0, start_s_m: float = 21.0,
-             segmenter: SegmenterParams | None = None, course: Course = "lanes") -> dict[str, object]:
-    """LiDAR-only and LiDAR + stereo runs over the same drive; their summaries side by side."""
-    out: dict[str, object] = {"seed": seed, "duration_s": duration_s, "start_s_m": start_s_m, "course": course}
-    for name, stereo in (("lidar", False), ("lidar_stereo", True)):
+             segmenter: SegmenterParams | None = None, course: Course = "lanes",
+             static_s: float = 0.0) -> dict[str, object]:
+    """LiDAR-only and LiDAR + stereo runs over the same drive, and (``static_s`` > 0) standing still at its
+    start for ``static_s``; their summaries side by side, each with its plain-mean reference."""
+    out: dict[str, object] = {"seed": seed, "duration_s": duration_s, "start_s_m": start_s_m, "course": course,
+                              "static_duration_s": static_s}
+    runs: list[tuple[str, bool, float, float | None]] = [("lidar", False, duration_s, None),
+                                                         ("lidar_stereo", True, duration_s, None)]
+    if static_s > 0:
+        runs += [("lidar_static", False, static_s, 0.0), ("lidar_stereo_static", True, static_s, 0.0)]
+    for name, stereo, seconds, speed in runs:
         t0 = time.perf_counter()
-        out[name] = drive(seed, start_s_m, duration_s, stereo_depth=stereo, segmenter=segmenter,
-                          course=course).summary()
+        out[name] = drive(seed, start_s_m, seconds, stereo_depth=stereo, segmenter=segmenter, course=course,
+                          speed_mps=speed).summary()
         out[name + "_wall_s"] = round(time.perf_counter() - t0, 1)
     return out

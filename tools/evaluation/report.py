@@ -23,11 +23,17 @@ def table7(res: dict[str, Any]) -> str:
     lines = ["MAE by range from the robot (LiDAR only | LiDAR + stereo); paper, near field: LiDAR | fused",
              f"{'feature':14s}" + "".join(f"{lab:>18s}" for lab in labels) + f"{'paper near':>16s}"]
     for feat, (p_lidar, p_fused) in PAPER_TABLE7_NEAR.items():
-        row = f"{feat:14s}"
-        for i in range(len(labels)):
-            a, b = res["lidar"]["mae"][feat][i], res["lidar_stereo"]["mae"][feat][i]
-            row += f"{a:8.2f} | {b:7.2f}"
-        lines.append(row + f"{p_lidar:8.2f} | {p_fused:5.2f}")
+        lines.append(_row(feat, res["lidar"]["mae"][feat], res["lidar_stereo"]["mae"][feat])
+                     + f"{p_lidar:8.2f} | {p_fused:5.2f}")
+        if "reference" in res["lidar"]:  # the plain per-cell mean of the same points, same cells
+            lines.append(_row("  plain mean", res["lidar"]["reference"]["mae"][feat],
+                              res["lidar_stereo"]["reference"]["mae"][feat]))
+    if "lidar_static" in res:
+        lines.append(f"standing still ({res['static_duration_s']:g} s at {res['start_s_m']:g} m):")
+        for feat in PAPER_TABLE7_NEAR:
+            lines.append(_row(feat, res["lidar_static"]["mae"][feat], res["lidar_stereo_static"]["mae"][feat]))
+            lines.append(_row("  plain mean", res["lidar_static"]["reference"]["mae"][feat],
+                              res["lidar_stereo_static"]["reference"]["mae"][feat]))
     for key in ("tiers",):
         if key in res["lidar"]:
             lines.append(f"{'segmenter tiers (frames)':28s} {res['lidar'][key]} | {res['lidar_stereo'][key]}")
@@ -35,6 +41,10 @@ def table7(res: dict[str, Any]) -> str:
         a, b = res["lidar"][key], res["lidar_stereo"][key]
         lines.append(f"{key:28s} {a if a is None else round(a, 3)!s:>8} | {b if b is None else round(b, 3)!s:>8}")
     return "\n".join(lines)
+
+
+def _row(name: str, a: list[float], b: list[float]) -> str:
+    return f"{name:14s}" + "".join(f"{x:8.2f} | {y:7.2f}" for x, y in zip(a, b, strict=True))
 
 
 def table8(res: dict[str, Any], seed: int) -> str:
@@ -62,6 +72,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--live", action="store_true",
                     help="start the whole system (tta up) with the simulator and score the maps it publishes, "
                          "in real time; default: the same processing in simulated time, in this process")
+    ap.add_argument("--static", type=float, default=10.0, metavar="S",
+                    help="also stand still for S simulated seconds at the start (0: skip)")
     ap.add_argument("--course", choices=["lanes", "blocks"], default="lanes",
                     help="the simulator's course: lanes (the first) or blocks (the second, docs/simulator.md)")
     ap.add_argument("--model", type=Path, metavar="ONNX",
@@ -77,6 +89,6 @@ def main(argv: Sequence[str] | None = None) -> int:
             res[name] = run_live(a.seed, a.duration, a.start, depth,
                                  {"TTA_SEGMENTER__MODEL_PATH": str(a.model.resolve())} if a.model else None)
     else:
-        res = evaluate(a.seed, a.duration, a.start, segmenter, a.course)
+        res = evaluate(a.seed, a.duration, a.start, segmenter, a.course, a.static)
     sys.stdout.write(table7(res) + "\n\n" + table8(res, a.seed) + "\n" + json.dumps(res) + "\n")
     return 0
