@@ -4,6 +4,7 @@ service that is alive but whose worker is stuck."""
 
 from __future__ import annotations
 
+import logging
 import os
 import signal
 import threading
@@ -22,6 +23,7 @@ from tests.conftest import wait_for, zenoh_settings
 from tests.integration.test_system import Running, get_json, start, stop
 from tta.supervisor import answers_alive
 
+log = logging.getLogger(__name__)
 WATCHDOG_S = 2.0
 ENV = {"TTA_WATCHDOG_S": str(WATCHDOG_S), "TTA_FUSER__SERVICE_TIMEOUT_S": str(WATCHDOG_S)}
 
@@ -73,6 +75,7 @@ def test_a_frozen_service_is_reported_down_and_restarted(system: Running, name: 
     t0 = time.monotonic()
     wait_for(lambda: fleet(system.api).get(name) == "down", 30.0, 0.1, f"{name} reported down")
     reported_s = time.monotonic() - t0
+    log.info("%s frozen: reported down after %.2f s (watchdog_s %.1f)", name, reported_s, WATCHDOG_S)
     # Bound of the design: silent for service_timeout_s (= watchdog_s here); the slack is for a loaded machine.
     assert reported_s < WATCHDOG_S + 1.0 + 5.0, reported_s
     wait_for(lambda: system.children().get(name) not in (None, old), 60.0, 0.2, f"a new {name} process")
