@@ -15,16 +15,17 @@ from common.gridmap import MapQuery, parse_query, render_png, select
 from common.messages import GridMap, encode
 from common.transport import MSGPACK, PNG
 
-#: A served map whose ``age_s`` is this much older than when it was stored is re-aged before it goes out [s].
-REAGE_AFTER_S = 0.1
+#: A served map is re-aged in steps of this much [s]: a map replaced at the sensors' rates is never
+#: re-encoded, a stale one once a step, however many clients ask.
+REAGE_AFTER_S = 1.0
 
 
 class LatestMap:
     """The latest map of one name, with its full msgpack encoding cached (most gets want it all).
 
-    A map that is not replaced keeps ageing: when it is served more than :data:`REAGE_AFTER_S` after it
-    was stored, its ``age_s`` layer is advanced by the time since (DESIGN.md section 6: the last map,
-    with its age, while the sensors are stale).
+    A map that is not replaced keeps ageing: served :data:`REAGE_AFTER_S` or more after it was stored,
+    its ``age_s`` layer is advanced by the time since, in whole steps, each step encoded once (DESIGN.md
+    section 6: the last map, with its age, while the sensors are stale).
     """
 
     def __init__(self, clock: Callable[[], float] = time.monotonic) -> None:
@@ -33,12 +34,13 @@ class LatestMap:
         self._map: GridMap | None = None
         self._payload: bytes | None = None
         self._stored_s = 0.0
+        self._aged: tuple[float, GridMap, bytes] | None = None  # (step it was aged to [s], map, encoding)
 
     def set(self, m: GridMap, payload: bytes | None = None) -> bytes:
         """Store a new map; returns its full encoding."""
         payload = encode(m) if payload is None else payload
         with self._lock:
-            self._map, self._payload, self._stored_s = m, payload, self._clock()
+            self._map, self._payload, self._stored_s, self._aged = m, payload, self._clock(), None
         return payload
 
     def get(self) -> GridMap | None:
@@ -49,15 +51,21 @@ class LatestMap:
     def current(self) -> tuple[GridMap, bytes] | None:
         """The map and its full encoding as they should be served now (re-aged when it has grown old)."""
         with self._lock:
-            m, payload, stored = self._map, self._payload, self._stored_s
+            m, payload, stored, cached = self._map, self._payload, self._stored_s, self._aged
         if m is None or payload is None:
             return None
-        dt = self._clock() - stored
-        if dt <= REAGE_AFTER_S or L.AGE_S not in m.layers:
+        step = (self._clock() - stored) // REAGE_AFTER_S * REAGE_AFTER_S
+        if step <= 0 or L.AGE_S not in m.layers:
             return m, payload
-        layers = {**m.layers, L.AGE_S: (m.layers[L.AGE_S] + np.float32(dt)).astype(np.float32)}
+        if cached is not None and cached[0] == step:
+            return cached[1], cached[2]
+        layers = {**m.layers, L.AGE_S: (m.layers[L.AGE_S] + np.float32(step)).astype(np.float32)}
         aged = dataclasses.replace(m, layers=layers)
-        return aged, encode(aged)
+        out = (step, aged, encode(aged))
+        with self._lock:
+            if self._map is m:  # not replaced meanwhile
+                self._aged = out
+        return out[1], out[2]
 
     def render(self, q: MapQuery) -> tuple[bytes, str] | None:
         """(payload, media type) for a parsed query, None when no map exists yet; ValueError on bad query."""

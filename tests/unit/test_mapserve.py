@@ -1,4 +1,4 @@
-"""The served map keeps ageing while it is not replaced (DESIGN.md section 6)."""
+"""The served map keeps ageing, in whole seconds, while it is not replaced (DESIGN.md section 6)."""
 
 from __future__ import annotations
 
@@ -28,6 +28,8 @@ def test_a_map_not_replaced_is_served_older_and_older() -> None:
     old = decode(served.render(MapQuery(None, None))[0], GridMap)  # type: ignore[index]
     assert float(old.layers[L.AGE_S][1, 1]) == 7.5 and np.isnan(old.layers[L.AGE_S][0, 0])
     assert (old.seq, old.stamp_ns) == (3, 5)  # the same map, only older
+    now[0] += 0.4  # within the same one-second step: the same encoding again, not a new one
+    assert served.render(MapQuery(None, None))[0] is served.render(MapQuery(None, None))[0]  # type: ignore[index]
     part = decode(served.render(MapQuery((L.AGE_S,), None))[0], GridMap)  # type: ignore[index]
     assert float(part.layers[L.AGE_S][2, 2]) == 7.5
     served.set(grid(0.0))

@@ -64,7 +64,8 @@ def timings(n: int) -> dict[str, tuple[float, float, float]]:
     }
 
 
-def _cpu_ticks(pid: int) -> int:
+def cpu_ticks(pid: int) -> int:
+    """CPU time (user + system) of process ``pid`` so far [clock ticks], from /proc."""
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     return int(fields[11]) + int(fields[12])  # utime + stime [clock ticks]
 
@@ -88,9 +89,9 @@ def cpu_share(seconds: float, warmup_s: float = 3.0) -> dict[str, object]:
             time.sleep(warmup_s)  # a fixed wait: this measures a steady state, it synchronises nothing
             with lock:
                 counts.clear()
-            c0, t0 = _cpu_ticks(proc.pid), time.monotonic()
+            c0, t0 = cpu_ticks(proc.pid), time.monotonic()
             time.sleep(seconds)
-            c1, t1 = _cpu_ticks(proc.pid), time.monotonic()
+            c1, t1 = cpu_ticks(proc.pid), time.monotonic()
             with lock:
                 rates = {k: round(v / (t1 - t0), 2) for k, v in sorted(counts.items())}
         finally:

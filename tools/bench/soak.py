@@ -29,6 +29,7 @@ from common.settings import ZenohSettings
 from common.timing import percentile
 from common.transport import open_session
 from tools.bench.fuser import wait_for_fused
+from tools.bench.sim import cpu_ticks
 from tools.launch import System, start_system
 
 SERVICES = ("fuser", "mapper", "segmenter", "sim", "router")
@@ -59,11 +60,6 @@ def _children(parent: int) -> dict[str, int]:
         name = "router" if module == "tta.cli" else module.rsplit(".", 1)[-1]
         out[name] = int(stat.parent.name)
     return out
-
-
-def _ticks(pid: int) -> int:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return int(fields[11]) + int(fields[12])  # utime + stime [clock ticks]
 
 
 def _rss_mb(pid: int) -> float:
@@ -125,7 +121,7 @@ def soak(minutes: int, minute_s: float = 60.0, progress: Callable[[str], None] |
             subs = [s.declare_subscriber(keys.all_lidars("robot"), lat.on_cloud),
                     s.declare_subscriber(keys.map_key("robot", "fused"), lat.on_fused)]
             for p in procs.values():
-                p.ticks, p.t = _ticks(p.pid), time.monotonic()
+                p.ticks, p.t = cpu_ticks(p.pid), time.monotonic()
             dropped0 = _dropped(system.api)
             for k in range(minutes):
                 time.sleep(minute_s)  # a measurement window, not a synchronisation
@@ -134,7 +130,7 @@ def soak(minutes: int, minute_s: float = 60.0, progress: Callable[[str], None] |
                 series["latency_p99_ms"].append(round(percentile(window, 99), 2) if window else None)
                 series["samples"].append(len(window))
                 for p in procs.values():
-                    ticks, t = _ticks(p.pid), time.monotonic()
+                    ticks, t = cpu_ticks(p.pid), time.monotonic()
                     series["cpu_share"].setdefault(p.name, []).append(round((ticks - p.ticks) / clk / (t - p.t), 3))
                     series["rss_mb"].setdefault(p.name, []).append(round(_rss_mb(p.pid), 1))
                     p.ticks, p.t = ticks, t
