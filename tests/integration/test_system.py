@@ -22,6 +22,7 @@ from common.messages import GridMap, PointCloud, decode, encode
 from common.settings import ZenohSettings
 from common.transport import MSGPACK, get_bytes, open_session
 from tests.conftest import REPO, free_port, wait_for
+from tools.launch import free_ports
 
 pytestmark = pytest.mark.slow
 CONTRACT_CHECK = REPO.parent / "shared" / "tools" / "contract_check.py"
@@ -50,7 +51,8 @@ class Running:
 
 def start(tmp: Path, *args: str) -> Running:
     """``./dev up`` (the README's first command) on free ports; the test run has installed .venv."""
-    api_port, router_port = free_port(), free_port()
+    router_port = free_port()
+    api_port = free_ports(3, avoid=(router_port,))  # API, mapper and segmenter health on three in a row
     env = {**os.environ, "TTA_API_TOKEN": "system-test", "PYTHONUNBUFFERED": "1"}
     router = f"tcp/127.0.0.1:{router_port}"
     proc = subprocess.Popen([str(REPO / "dev"), "up", "--api", f"127.0.0.1:{api_port}",
