@@ -1,15 +1,30 @@
 """The probabilistic robot-centric elevation map (after Fankhauser et al. 2018), vectorised per scan.
 
-Per cell: height ``h`` and variance ``var`` (NaN = unknown). One scan is first reduced per cell:
-the points within ``top_band_sigmas`` point-sigmas of the cell's highest point form the cell's top
-surface (a wheel meets the top; an obstacle edge is not averaged with the ground beside it), and
-their inverse-variance mean ``z`` with variance ``1 / sum(1/var_i)`` is the cell's measurement.
-Then, per cell, with ``d = (z - h) / sqrt(var + var_z)``:
+Per cell: height ``h`` and variance ``var`` (NaN = unknown). One scan is first reduced per cell to one
+measurement ``(z, var_z)``:
 
-- unknown cell, or ``d > mahalanobis_threshold`` (a taller surface): the cell takes the measurement;
-- ``d < -mahalanobis_threshold`` (far below): kept only as evidence, the cell's variance grows by
-  ``multi_height_noise_m2`` so a persistent change is accepted after a few scans;
-- otherwise the 1-D Kalman update ``h = (var_z h + var z) / (var + var_z)``, ``var = var var_z / (var + var_z)``.
+- the inverse-variance mean ``m`` of the cell's points and their weighted spread ``s``;
+- a cell whose spread the noise explains (``s^2 <= surface_sigmas^2 * sigma^2 + surface_tolerance_m^2``,
+  ``sigma^2`` the points' harmonic-mean variance) holds one surface: ``z = m``, unbiased;
+- a cell whose spread the noise does not explain holds two surfaces (an edge, an obstacle over the
+  ground): the points within ``max(top_band_sigmas * sigma_i, surface_tolerance_m)`` of its highest
+  point form its top, and their mean is ``z`` (a wheel meets the top; an edge is not averaged away);
+- ``var_z`` is honest: the larger of ``1 / sum(1/var_i)`` and the empirical ``s^2 / n`` (a noise model
+  that is too optimistic does not make the map overconfident), scaled by ``n / min(n, k)`` for
+  sensors whose points are not independent (``k`` independent points per cell: stereo depth pixels
+  share their matching window).
+
+Each source's point variances are scaled by a factor learnt from its normalised innovations (the median
+of ``d^2`` over the cells a scan updates, against chi-square(1)): a noise model off by a factor
+neither over-gates nor averages wrongly. Then, per cell, with ``d = (z - h) / sqrt(var + var_z)``:
+
+- unknown cell: the cell takes the measurement;
+- ``d > mahalanobis_threshold`` (a taller surface) or ``d < -mahalanobis_threshold`` (a lower one): a
+  change is accepted only on consistent evidence, when ``reset_after_scans`` (taller: an obstacle
+  appears within two scans) or ``lower_after_scans`` measurements in a row say so, and the cell then
+  takes the latest; a single outlier changes nothing;
+- otherwise the 1-D Kalman update ``h = (var_z h + var z) / (var + var_z)``, ``var = var var_z / (var + var_z)``:
+  repeated views of the same ground average down.
 
 Variances are clamped to [min, max]; a cell past the maximum stays in the map at the maximum
 (uncertain), it is not deleted. Before a LiDAR scan is fused, cells that its rays pass through
@@ -41,13 +56,34 @@ class ElevationParams(BaseModel):
 
     resolution_m: float = Field(0.05, gt=0.0, le=10.0, description="cell size [m]")
     length_m: tuple[float, float] = Field((10.0, 10.0), description="map size along x, y [m] (whole cells)")
-    min_variance_m2: float = Field(1e-4, gt=0.0, description="variance clamp, lower [m^2]")
+    min_variance_m2: float = Field(1e-6, gt=0.0, description="variance clamp, lower [m^2]")
     max_variance_m2: float = Field(0.25, gt=0.0, le=1e4, description="variance clamp, upper [m^2]")
     mahalanobis_threshold: float = Field(2.5, gt=0.0, le=1e6, description="gate [sigma]")
     multi_height_noise_m2: float = Field(4e-4, ge=0.0, le=1e4,
-                                         description="variance added per scan that saw the cell much lower [m^2]")
+                                         description="variance added per measurement beyond the gate that did not "
+                                                     "(yet) change the cell [m^2]")
     top_band_sigmas: float = Field(5.0, gt=0.0, le=1e6,
-                                   description="points this many point-sigmas below a cell's top are ground")
+                                   description="in a two-surface cell, points this many point-sigmas below its "
+                                               "top are the lower surface")
+    surface_sigmas: float = Field(3.0, gt=0.0, le=1e6,
+                                  description="a cell's spread within this many point-sigmas is one surface")
+    surface_tolerance_m: float = Field(0.02, ge=0.0, le=10.0,
+                                       description="a cell's spread within this is one surface whatever the "
+                                                   "noise model says [m]")
+    gate_floor_m: float = Field(0.005, ge=0.0, le=10.0,
+                                description="added in quadrature to the gate's sigma: the terrain's variation "
+                                            "within a cell, which points landing elsewhere in it see [m]")
+    adapt_noise: bool = Field(True, description="scale each source's point variances by its measured "
+                                                "normalised innovations (a noise model that is off by a factor "
+                                                "is corrected within a few scans)")
+    empirical_variance: bool = Field(True, description="a cell's measurement variance is at least its points' "
+                                                       "spread / n (False: the noise model alone)")
+    reset_after_scans: int = Field(2, ge=1, le=127,
+                                   description="measurements in a row that must see a taller surface before a "
+                                               "cell takes it")
+    lower_after_scans: int = Field(3, ge=1, le=127,
+                                   description="measurements in a row that must see a lower surface before a "
+                                               "cell takes it")
     visibility_margin_m: float = Field(0.1, gt=0.0, description="ray clearing: height above the ray [m]")
     visibility_bin_deg: float = Field(0.5, gt=0.0, le=45.0, description="ray clearing: azimuth bin [deg]")
     visibility_window_m: float = Field(2.0, gt=0.0, description="ray clearing: local-ground window [m]")
@@ -61,6 +97,10 @@ class ElevationParams(BaseModel):
         if self.min_variance_m2 >= self.max_variance_m2:
             raise ValueError("min_variance_m2 must be below max_variance_m2")
         return self
+
+
+#: Known cells a scan must update before its innovations re-scale its source's noise model.
+MIN_NIS_CELLS = 20
 
 
 class ScanStats(NamedTuple):
@@ -85,6 +125,8 @@ class ElevationMap:
         self.n_points = np.zeros(n, np.float32)
         self.sources = np.zeros(n, np.uint32)
         self.updated_s = np.full(n, np.nan, np.float64)
+        self.run = np.zeros(n, np.int8)  # measurements in a row beyond the gate: +k above, -k below
+        self.noise_scale: dict[int, float] = {}  # per source bit: measured / modelled point variance
 
     # --- motion ---------------------------------------------------------------------------------
     def recenter(self, center_xy_m: tuple[float, float]) -> bool:
@@ -98,6 +140,7 @@ class ElevationMap:
         self.n_points = shifted(self.n_points, dx, dy, 0.0)
         self.sources = shifted(self.sources, dx, dy, 0)
         self.updated_s = shifted(self.updated_s, dx, dy)
+        self.run = shifted(self.run, dx, dy, 0)
         self.geom = new
         return True
 
@@ -108,55 +151,104 @@ class ElevationMap:
 
     # --- measurement ----------------------------------------------------------------------------
     def integrate(self, points: NDArray[np.floating], variances: NDArray[np.floating], now_s: float,
-                  source_bit: int = 0, ray_origin: NDArray[np.floating] | None = None) -> ScanStats:
+                  source_bit: int = 0, ray_origin: NDArray[np.floating] | None = None,
+                  independent_per_cell: int | None = None) -> ScanStats:
         """Fuse one scan: (N, 3) points [m, map frame] with per-point height variances [m^2].
 
-        ``ray_origin`` (the sensor position) enables clearing along the scan's rays. Order-independent.
+        ``ray_origin`` (the sensor position) enables clearing along the scan's rays;
+        ``independent_per_cell`` bounds how many of a cell's points count as independent (None: all).
+        Order-independent.
         """
         cleared = self.clear_seen_through(ray_origin, points) if ray_origin is not None else 0
-        cells, z, var_z, count = self.reduce_scan(points, variances)
+        scale = self.noise_scale.get(source_bit, 1.0)
+        cells, z, var_z, count = self.reduce_scan(points, np.asarray(variances, np.float64) * scale,
+                                                  independent_per_cell)
         if len(cells) == 0:
             return ScanStats(0, 0, 0, cleared)
-        reset, below = self._fuse(cells, z, var_z)
+        reset, below, nis = self._fuse(cells, z, var_z)
+        if self.params.adapt_noise and nis is not None:
+            # median of a chi-square(1) is 0.455; a damped step in log scale, never below the model (the
+            # motion update inflates the cells' variances, so small innovations do not mean a pessimistic model)
+            self.noise_scale[source_bit] = float(np.clip(scale * (nis / 0.455) ** 0.5, 1.0, 1e3))
         self.n_points.ravel()[cells] += count
         self.sources.ravel()[cells] |= np.uint32(1 << source_bit)
         self.updated_s.ravel()[cells] = now_s
         return ScanStats(len(cells), reset, below, cleared)
 
-    def reduce_scan(self, points: NDArray[np.floating], variances: NDArray[np.floating]
-                    ) -> tuple[NDArray[np.int64], F32, F32, F32]:
-        """Per-cell top-surface measurement of one scan: (flat cell index, z, var_z, point count)."""
+    def reduce_scan(self, points: NDArray[np.floating], variances: NDArray[np.floating],
+                    independent_per_cell: int | None = None) -> tuple[NDArray[np.int64], F32, F32, F32]:
+        """Per-cell measurement of one scan: (flat cell index, z, var_z, point count); see the module doc."""
+        prm = self.params
         size = self.geom.shape[0] * self.geom.shape[1]
         p = np.asarray(points, np.float32)
         flat = _flat_index(p, self.geom)  # points outside the grid go to the extra bin ``size``
-        z = p[:, 2]
-        var = np.maximum(np.asarray(variances, np.float32), np.float32(self.params.min_variance_m2 * 1e-2))
-        zmax = np.full(size + 1, -np.inf, np.float32)
-        np.maximum.at(zmax, flat, z)
-        top = z >= zmax[flat] - np.float32(self.params.top_band_sigmas) * np.sqrt(var)
-        w = np.where(top, np.float32(1.0) / var, np.float32(0.0))
-        W = np.bincount(flat, weights=w, minlength=size + 1)[:size]
-        cells = np.flatnonzero(W > 0)
-        zsum = np.bincount(flat, weights=w * z, minlength=size + 1)[cells]
-        count = np.bincount(flat, weights=top, minlength=size + 1)[cells]
-        Wc = W[cells]
-        return cells, (zsum / Wc).astype(np.float32), (1.0 / Wc).astype(np.float32), count.astype(np.float32)
+        z = p[:, 2].astype(np.float64)
+        var = np.maximum(np.asarray(variances, np.float64), prm.min_variance_m2 * 1e-2)
+        w = 1.0 / var
+        n = np.bincount(flat, minlength=size + 1)[:size]
+        cells = np.flatnonzero(n)
+        if len(cells) == 0:
+            return cells, np.empty(0, np.float32), np.empty(0, np.float32), np.empty(0, np.float32)
+        W = np.bincount(flat, weights=w, minlength=size + 1)[cells]
+        m = np.bincount(flat, weights=w * z, minlength=size + 1)[cells] / W
+        # spread about the cell's mean (centred per point: no cancellation in float64)
+        m_of = np.zeros(size + 1)
+        m_of[cells] = m
+        dz = z - m_of[flat]
+        s2 = np.bincount(flat, weights=w * dz * dz, minlength=size + 1)[cells] / W
+        nc = n[cells].astype(np.float64)
+        sigma2 = nc / W  # harmonic mean of the points' variances
+        tol2 = prm.surface_tolerance_m ** 2
+        two = s2 > prm.surface_sigmas ** 2 * sigma2 + tol2
+        z_out, W_out, s2_out, n_out = m, W, s2, nc
+        if two.any():
+            two_of = np.zeros(size + 1, bool)
+            two_of[cells[two]] = True
+            sel = two_of[flat]
+            f, zs, ws, vs = flat[sel], z[sel], w[sel], var[sel]
+            zmax = np.full(size + 1, -np.inf)
+            np.maximum.at(zmax, f, zs)
+            top = zs >= zmax[f] - np.maximum(prm.top_band_sigmas * np.sqrt(vs), prm.surface_tolerance_m)
+            ct = cells[two]
+            f, zs, ws = f[top], zs[top], ws[top]
+            Wt = np.bincount(f, weights=ws, minlength=size + 1)[ct]
+            mt = np.bincount(f, weights=ws * zs, minlength=size + 1)[ct] / Wt
+            mt_of = np.zeros(size + 1)
+            mt_of[ct] = mt
+            dzt = zs - mt_of[f]
+            z_out, W_out, s2_out, n_out = m.copy(), W.copy(), s2.copy(), nc.copy()
+            z_out[two], W_out[two] = mt, Wt
+            s2_out[two] = np.bincount(f, weights=ws * dzt * dzt, minlength=size + 1)[ct] / Wt
+            n_out[two] = np.bincount(f, minlength=size + 1)[ct]
+        var_z = np.maximum(1.0 / W_out, s2_out / n_out) if prm.empirical_variance else 1.0 / W_out
+        if independent_per_cell is not None:
+            var_z *= n_out / np.minimum(n_out, float(independent_per_cell))
+        return cells, z_out.astype(np.float32), var_z.astype(np.float32), n_out.astype(np.float32)
 
-    def _fuse(self, cells: NDArray[np.int64], z: F32, var_z: F32) -> tuple[int, int]:
+    def _fuse(self, cells: NDArray[np.int64], z: F32, var_z: F32) -> tuple[int, int, float | None]:
+        """The gate and update per cell; (resets, cells seen lower, median squared innovation or None)."""
         p = self.params
-        h, var = self.h.ravel(), self.var.ravel()
+        h, var, runs = self.h.ravel(), self.var.ravel(), self.run.ravel()
         h0, v0 = h[cells], var[cells]
         empty = np.isnan(h0)
-        d = (z - h0) / np.sqrt(v0 + var_z)
-        higher = empty | (d > p.mahalanobis_threshold)
+        d = (z - h0) / np.sqrt(v0 + var_z + np.float32(p.gate_floor_m ** 2))
+        higher = ~empty & (d > p.mahalanobis_threshold)
         lower = ~empty & (d < -p.mahalanobis_threshold)
+        r0 = runs[cells].astype(np.int32)
+        # measurements in a row beyond the gate on one side: +k above, -k below; any inlier ends a run
+        run = np.where(higher, np.maximum(r0, 0) + 1, np.where(lower, np.minimum(r0, 0) - 1, 0))
+        take = empty | (run >= p.reset_after_scans) | (-run >= p.lower_after_scans)
+        wait = (higher | lower) & ~take  # one outlier changes nothing
         k_h = (var_z * h0 + v0 * z) / (v0 + var_z)
         k_v = v0 * var_z / (v0 + var_z)
-        new_h = np.where(higher, z, np.where(lower, h0, k_h))
-        new_v = np.where(higher, var_z, np.where(lower, v0 + p.multi_height_noise_m2, k_v))
+        new_h = np.where(take, z, np.where(wait, h0, k_h))
+        new_v = np.where(take, var_z, np.where(wait, v0 + p.multi_height_noise_m2, k_v))
         h[cells] = new_h
         var[cells] = np.clip(new_v, p.min_variance_m2, p.max_variance_m2)
-        return int(np.count_nonzero(higher & ~empty)), int(np.count_nonzero(lower))
+        runs[cells] = np.where(take, 0, np.clip(run, -127, 127)).astype(np.int8)
+        known = ~empty
+        nis = float(np.median(d[known] ** 2)) if np.count_nonzero(known) >= MIN_NIS_CELLS else None
+        return int(np.count_nonzero(take & ~empty)), int(np.count_nonzero(lower)), nis
 
     def clear_seen_through(self, origin: NDArray[np.floating], points: NDArray[np.floating]) -> int:
         """Clear the cells whose surface a ray of this scan passed clearly below; returns how many.
@@ -177,7 +269,7 @@ class ElevationMap:
         sigma = np.sqrt(self.var.ravel()[cand])
         gone = cand[h - np.maximum(3.0 * sigma, p.visibility_margin_m) > ray_z]
         for a, fill in ((self.h, np.nan), (self.var, np.nan), (self.n_points, 0.0), (self.sources, 0),
-                        (self.updated_s, np.nan)):
+                        (self.updated_s, np.nan), (self.run, 0)):
             a.ravel()[gone] = fill
         return len(gone)
 

@@ -15,6 +15,9 @@ from numpy.typing import NDArray
 from common.elevation import ElevationParams
 from common.geometry import GridGeometry
 
+#: elevation_mapping's variance growth when a point lands far below a cell [m^2].
+MULTI_HEIGHT_NOISE_M2 = 4e-4
+
 
 class PointwiseMap:
     """Per-point sequential height filter (Fankhauser et al. 2018), written as a plain loop."""
@@ -42,7 +45,7 @@ class PointwiseMap:
             if d > p.mahalanobis_threshold:
                 self.h[ix, iy], self.var[ix, iy] = z, max(v, p.min_variance_m2)
             elif d < -p.mahalanobis_threshold:
-                self.var[ix, iy] = min(var + p.multi_height_noise_m2, p.max_variance_m2)
+                self.var[ix, iy] = min(var + MULTI_HEIGHT_NOISE_M2, p.max_variance_m2)
             else:
                 self.h[ix, iy] = (var * z + v * h) / (var + v)
                 self.var[ix, iy] = min(max(var * v / (var + v), p.min_variance_m2), p.max_variance_m2)

@@ -57,9 +57,10 @@ def stream_of(msg: RangeMessage) -> str:
 def features(elev: F32, resolution_m: float, p: MapperParams, variance: F32 | None = None) -> dict[str, F32]:
     """The geometric feature layers of an elevation layer (slope, step, roughness); ``variance`` [m^2]
     weighs the plane fit of the slope when ``slope_radius_cells`` > 0."""
+    weights_var = None if variance is None else variance + np.float32(p.slope_variance_floor_m2)
     return compute_features(elev, resolution_m, step_radius_cells=p.step_radius_cells,
                             roughness_radius_cells=p.roughness_radius_cells,
-                            slope_radius_cells=p.slope_radius_cells, variance=variance)
+                            slope_radius_cells=p.slope_radius_cells, variance=weights_var)
 
 
 class MapBuilder:
@@ -126,7 +127,8 @@ class MapBuilder:
         """Fuse one measurement; LiDAR rays clear what they passed through (when the origin is known)."""
         clear = m.kind == "lidar" and self.params.visibility and m.origin is not None
         stats = self.map.integrate(m.points, m.variance, now_s, self.source_bit(stream),
-                                   m.origin if clear else None)
+                                   m.origin if clear else None,
+                                   None if m.kind == "lidar" else self.params.depth_independent_points)
         self.data_stamp_ns = max(self.data_stamp_ns, stamp_ns)
         return Integration(stream, stamp_ns, len(m.points), stats)
 

@@ -34,6 +34,9 @@ class MapperParams(BaseModel):
     depth_inputs: bool = Field(True, description="integrate camera depth images (False: LiDAR and stereo only)")
     depth_stride: int = Field(2, ge=1, description="use every n-th depth pixel in each direction")
     depth_max_range_m: float = Field(10.0, gt=0.0)
+    depth_independent_points: int = Field(
+        8, ge=1, description="points of one depth image in one cell that count as independent (neighbouring "
+                             "stereo pixels share their matching window, so their errors are correlated)")
     sgbm_num_disparities: int = Field(64, ge=16, multiple_of=16)
     sgbm_block_size: int = Field(5, ge=1)
     # features
@@ -41,8 +44,11 @@ class MapperParams(BaseModel):
         1, ge=0, description="0: step to the 4-neighbours; >0: highest minus lowest in the (2r+1)^2 window")
     roughness_radius_cells: int = Field(1, ge=1)
     slope_radius_cells: int = Field(
-        0, ge=0, le=10, description="0: slope from central differences; >0: from a plane fitted over the (2r+1)^2 "
+        3, ge=0, le=10, description="0: slope from central differences; >0: from a plane fitted over the (2r+1)^2 "
                                     "window, weighted by the cells' inverse height variances")
+    slope_variance_floor_m2: float = Field(
+        4e-4, ge=0.0, description="added to each cell's variance for the plane fit's weights: the terrain's own "
+                                  "departure from a plane, so a few very certain cells do not outweigh the rest")
 
 
 class MapperSettings(ServiceSettings):

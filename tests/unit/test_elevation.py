@@ -9,7 +9,7 @@ from common.elevation import ElevationMap, ElevationParams
 from common.kernels.noise import lidar_variance, pose_variance, stereo_variance
 
 P = ElevationParams(resolution_m=0.1, length_m=(2.0, 2.0), min_variance_m2=1e-6, max_variance_m2=1.0,
-                    mahalanobis_threshold=2.5, multi_height_noise_m2=4e-4)
+                    mahalanobis_threshold=2.5)
 
 
 def at(m: ElevationMap, x: float, y: float) -> tuple[float, float]:
@@ -38,24 +38,68 @@ def test_inlier_is_a_kalman_update() -> None:
     assert at(m, 0, 0) == pytest.approx((0.125, 0.0025))
 
 
-def test_a_much_higher_measurement_resets_the_cell_to_the_taller_surface() -> None:
+def test_a_taller_surface_is_taken_on_consistent_evidence_only() -> None:
     m = ElevationMap(P)
     m.integrate(one(0, 0, 0.0), np.array([1e-4]), 0.0)
-    stats = m.integrate(one(0, 0, 0.5), np.array([2e-4]), 0.0)  # d = 0.5 / sqrt(3e-4) = 28.9
+    # d = 0.5 / sqrt(1e-4 + 2e-4 + 0.005^2) = 27.7: one such measurement leaves the height, and only
+    # makes the cell less certain (+ multi_height_noise_m2)...
+    stats = m.integrate(one(0, 0, 0.5), np.array([2e-4]), 0.0)
+    assert at(m, 0, 0) == pytest.approx((0.0, 1e-4 + 4e-4)) and stats.reset == 0
+    stats = m.integrate(one(0, 0, 0.5), np.array([2e-4]), 0.0)  # ...the second in a row is taken
     assert at(m, 0, 0) == pytest.approx((0.5, 2e-4))
     assert stats.reset == 1
 
 
-def test_a_much_lower_measurement_only_grows_the_variance() -> None:
+def test_a_stray_high_return_does_not_move_the_cell() -> None:
+    m = ElevationMap(P)
+    m.integrate(one(0, 0, 0.0), np.array([1e-4]), 0.0)
+    m.integrate(one(0, 0, 0.5), np.array([1e-4]), 0.0)  # a stray return
+    m.integrate(one(0, 0, 0.0), np.array([1e-4]), 0.0)  # the ground again: the run is broken
+    m.integrate(one(0, 0, 0.5), np.array([1e-4]), 0.0)
+    assert at(m, 0, 0)[0] == pytest.approx(0.0, abs=1e-6)
+
+
+def flat_views(model_sigma_m: float, views: int = 100) -> tuple[ElevationMap, int]:
+    """``views`` scans of flat ground (one point per 10 cm cell, true noise 2 cm, modelled as
+    ``model_sigma_m``); the map and the number of resets they caused."""
+    rng = np.random.default_rng(0)
+    m = ElevationMap(ElevationParams(resolution_m=0.1, length_m=(2.0, 2.0)))
+    g = np.arange(20) * 0.1 - 0.95
+    x, y = (a.ravel() for a in np.meshgrid(g, g, indexing="ij"))
+    resets = 0
+    for _ in range(views):
+        z = rng.normal(0.0, 0.02, len(x))
+        resets += m.integrate(np.c_[x, y, z].astype(np.float32), np.full(len(x), model_sigma_m**2), 0.0).reset
+    return m, resets
+
+
+def test_repeated_views_of_flat_ground_average_down() -> None:
+    m, resets = flat_views(0.02)
+    assert resets <= 10  # of 40000 cell updates: a 2.5-sigma draw twice in a row on one side
+    assert abs(float(np.nanmean(m.h))) < 0.001  # unbiased: the mean over 400 cells of 100 views
+    # one view: 0.02 m; 100 independent views: 0.002 m; each 2.5-sigma draw makes a cell less certain
+    assert float(np.nanstd(m.h)) < 0.005
+
+
+def test_an_optimistic_noise_model_is_rescaled_and_neither_biases_nor_resets() -> None:
+    """The real noise (2 cm) is four times the modelled (5 mm): the innovations re-scale the model by ~16
+    within a few scans; until then a few cells reset (a top-band reduction with an immediate reset took
+    the top of the noise 2726 times here), and the cells still average down."""
+    m, resets = flat_views(0.005)
+    assert m.noise_scale[0] == pytest.approx(16.0, rel=0.3)
+    assert resets <= 100  # of 40000 cell updates
+    assert abs(float(np.nanmean(m.h))) < 0.001
+    assert float(np.nanstd(m.h)) < 0.006
+
+
+def test_a_much_lower_measurement_is_taken_on_consistent_evidence_only() -> None:
     m = ElevationMap(P)
     m.integrate(one(0, 0, 0.5), np.array([1e-4]), 0.0)
-    stats = m.integrate(one(0, 0, 0.0), np.array([1e-4]), 0.0)
-    assert at(m, 0, 0) == pytest.approx((0.5, 1e-4 + 4e-4))
-    assert stats.below == 1
-    # repeated evidence widens the gate until the lower surface is accepted (d < 2.5 once var > 0.04 - 1e-4)
-    for _ in range(120):
-        m.integrate(one(0, 0, 0.0), np.array([1e-4]), 0.0)
-    assert at(m, 0, 0)[0] < 0.01
+    for k in (1, 2):
+        stats = m.integrate(one(0, 0, 0.0), np.array([1e-4]), 0.0)
+        assert at(m, 0, 0) == pytest.approx((0.5, 1e-4 + k * 4e-4)) and stats.below == 1
+    stats = m.integrate(one(0, 0, 0.0), np.array([1e-4]), 0.0)  # the third in a row
+    assert at(m, 0, 0) == pytest.approx((0.0, 1e-4)) and stats.reset == 1
 
 
 def test_variances_are_clamped_and_uncertain_cells_are_kept() -> None:
@@ -80,8 +124,28 @@ def test_a_cell_holds_the_top_surface_not_the_mean_of_an_edge() -> None:
 def test_points_of_a_scan_are_reduced_by_inverse_variance() -> None:
     m = ElevationMap(P)
     m.integrate(np.array([[0, 0, 0.0], [0, 0, 0.03]], np.float32), np.array([1e-4, 2e-4]), 0.0)
-    # weights 1e4 and 5e3: z = (0 * 1e4 + 0.03 * 5e3) / 1.5e4 = 0.01, var = 1 / 1.5e4
-    assert at(m, 0, 0) == pytest.approx((0.01, 1 / 1.5e4))
+    # weights 1e4 and 5e3: z = (0 * 1e4 + 0.03 * 5e3) / 1.5e4 = 0.01; the model's 1 / 1.5e4 = 6.7e-5 is
+    # below the points' own spread / n: s^2 = (1e4 * 0.01^2 + 5e3 * 0.02^2) / 1.5e4 = 2e-4, / 2 = 1e-4
+    assert at(m, 0, 0) == pytest.approx((0.01, 1e-4))
+    model_only = ElevationMap(P.model_copy(update={"empirical_variance": False}))
+    model_only.integrate(np.array([[0, 0, 0.0], [0, 0, 0.03]], np.float32), np.array([1e-4, 2e-4]), 0.0)
+    assert at(model_only, 0, 0) == pytest.approx((0.01, 1 / 1.5e4))
+
+
+def test_correlated_points_count_as_fewer_measurements() -> None:
+    pts = np.array([[0, 0, 0.0]] * 32, np.float32)
+    a, b = ElevationMap(P), ElevationMap(P)
+    a.integrate(pts, np.full(32, 1e-4), 0.0)
+    b.integrate(pts, np.full(32, 1e-4), 0.0, independent_per_cell=8)
+    assert at(a, 0, 0)[1] == pytest.approx(1e-4 / 32) and at(b, 0, 0)[1] == pytest.approx(1e-4 / 8)
+
+
+def test_a_cell_on_one_rough_surface_holds_its_mean_not_its_top() -> None:
+    """A spread the tolerance explains (here +-1 cm) is one surface: the cell takes the mean."""
+    m = ElevationMap(P)
+    pts = np.array([[0, 0, 0.0]] * 10 + [[0, 0, 0.02]] * 10, np.float32)
+    m.integrate(pts, np.full(20, 1e-4), 0.0)
+    assert at(m, 0, 0)[0] == pytest.approx(0.01)
 
 
 def test_integration_is_order_independent_within_a_scan() -> None:

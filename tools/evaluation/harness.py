@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 from common import layers as L
 from common.geometry import GridGeometry
 from common.gridmap import geometry_of
-from common.messages import GridMap, Image, PointCloud
+from common.messages import GridMap, Image, PointCloud, StereoPair
 from common.settings import ServiceSettings, Tunables
 from services.fuser.fusion import Fusion
 from services.mapper.core import MapBuilder, features, stream_of
@@ -75,13 +75,16 @@ def _events(rig: Rig, sim: SimParams, duration_s: float) -> list[tuple[float, st
 def drive(seed: int = 0, start_s_m: float = 21.0, duration_s: float = 28.0, stereo_depth: bool = True,
           snapshot_every_s: float = 1.0, keep_points: bool = False, tunables: Tunables | None = None,
           params: MapperParams | None = None, segmenter: SegmenterParams | None = None,
-          course: Course = "lanes", sensor_height_m: float | None = None, speed_mps: float | None = None) -> Run:
+          course: Course = "lanes", sensor_height_m: float | None = None, speed_mps: float | None = None,
+          stereo_pairs: bool = False) -> Run:
     """Drive ``duration_s`` [s] from ``start_s_m`` [m along the lap] with exact odometry; integrate every
     LiDAR scan (and, with ``stereo_depth``, every camera depth image), segment every camera image with
     the slots of ``segmenter`` (default: the segmenter service's), and score the fused map every
     ``snapshot_every_s``, on the simulator's ``course`` with the LiDAR mast at ``sensor_height_m``, driving
-    at ``speed_mps`` (0: standing still; None: the simulator's default). Every snapshot is scored for the
-    map and, on the same cells, for the plain per-cell mean of every point integrated (``Run.reference``)."""
+    at ``speed_mps`` (0: standing still; None: the simulator's default). With ``stereo_pairs`` the cameras'
+    range comes from their rectified pairs through the mapper's own matcher instead of depth images.
+    Every snapshot is scored for the map and, on the same cells, for the plain per-cell mean of every
+    point integrated (``Run.reference``)."""
     extra = {} if speed_mps is None else {"speed_mps": speed_mps}
     sim = SimParams(seed=seed, start_s_m=start_s_m, course=course, sensor_height_m=sensor_height_m,
                     odom=OdomParams(drift_xy_m_per_sqrt_m=0.0, drift_yaw_deg_per_sqrt_m=0.0), **extra)
@@ -101,15 +104,17 @@ def drive(seed: int = 0, start_s_m: float = 21.0, duration_s: float = 28.0, ster
     for t_s, kind, cam in _events(rig, sim, duration_s):
         cap = Capture(t_s, int(1e9) + int(t_s * 1e9))
         builder.odometry(rig.odometry(cap), t_s)
-        msg: PointCloud | Image
+        msg: PointCloud | Image | StereoPair
         if kind == "lidar":
             msg = rig.cloud(cap)
             m = builder.measure(msg)
             if keep_points:
                 run.points.append(m.points if m is not None else np.empty((0, 3), np.float32))
         else:
-            img = msg = rig.image(cam, cap)
-            m = builder.measure(img) if builder.wants(img) else None
+            img = rig.image(cam, cap)
+            rng: Image | StereoPair = rig.stereo(cam, cap, img.rgb) if stereo_pairs else img
+            msg = rng
+            m = builder.measure(rng) if stereo_depth and builder.wants(rng) else None
             sem = seg.segment(img, t_s)
             run.tiers[sem.tier] += 1
             fusion.add_semantic(sem, t_s)
@@ -142,18 +147,23 @@ def _score(fused: GridMap, rig: Rig, t: Tunables, p: MapperParams, t_s: float, r
 
 def evaluate(seed: int = 0, duration_s: float = 28.0, start_s_m: float = 21.0,
              segmenter: SegmenterParams | None = None, course: Course = "lanes",
-             static_s: float = 0.0) -> dict[str, object]:
-    """LiDAR-only and LiDAR + stereo runs over the same drive, and (``static_s`` > 0) standing still at its
-    start for ``static_s``; their summaries side by side, each with its plain-mean reference."""
+             static_s: float = 0.0, pairs: bool = False) -> dict[str, object]:
+    """LiDAR-only and LiDAR + stereo depth runs over the same drive (and, with ``pairs``, LiDAR + the
+    cameras' rectified pairs through the mapper's matcher), and (``static_s`` > 0) the same standing still
+    at its start for ``static_s``; their summaries side by side, each with its plain-mean reference."""
     out: dict[str, object] = {"seed": seed, "duration_s": duration_s, "start_s_m": start_s_m, "course": course,
                               "static_duration_s": static_s}
-    runs: list[tuple[str, bool, float, float | None]] = [("lidar", False, duration_s, None),
-                                                         ("lidar_stereo", True, duration_s, None)]
+    runs: list[tuple[str, bool, bool, float, float | None]] = [("lidar", False, False, duration_s, None),
+                                                               ("lidar_stereo", True, False, duration_s, None)]
+    if pairs:
+        runs += [("lidar_pairs", True, True, duration_s, None)]
     if static_s > 0:
-        runs += [("lidar_static", False, static_s, 0.0), ("lidar_stereo_static", True, static_s, 0.0)]
-    for name, stereo, seconds, speed in runs:
+        runs += [("lidar_static", False, False, static_s, 0.0), ("lidar_stereo_static", True, False, static_s, 0.0)]
+        if pairs:
+            runs += [("lidar_pairs_static", True, True, static_s, 0.0)]
+    for name, stereo, from_pairs, seconds, speed in runs:
         t0 = time.perf_counter()
         out[name] = drive(seed, start_s_m, seconds, stereo_depth=stereo, segmenter=segmenter, course=course,
-                          speed_mps=speed).summary()
+                          speed_mps=speed, stereo_pairs=from_pairs).summary()
         out[name + "_wall_s"] = round(time.perf_counter() - t0, 1)
     return out
