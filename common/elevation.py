@@ -87,6 +87,8 @@ class ElevationParams(BaseModel):
     visibility_margin_m: float = Field(0.1, gt=0.0, description="ray clearing: height above the ray [m]")
     visibility_bin_deg: float = Field(0.5, gt=0.0, le=45.0, description="ray clearing: azimuth bin [deg]")
     visibility_window_m: float = Field(2.0, gt=0.0, description="ray clearing: local-ground window [m]")
+    visibility_max_rays: int = Field(100_000, ge=1, description="ray clearing: at most this many of a scan's rays "
+                                                                "(every k-th; a VLP-16 turn has 28,800)")
 
     @model_validator(mode="after")
     def _consistent(self) -> ElevationParams:
@@ -182,20 +184,20 @@ class ElevationMap:
         size = self.geom.shape[0] * self.geom.shape[1]
         p = np.asarray(points, np.float32)
         flat = _flat_index(p, self.geom)  # points outside the grid go to the extra bin ``size``
-        z = p[:, 2].astype(np.float64)
-        var = np.maximum(np.asarray(variances, np.float64), prm.min_variance_m2 * 1e-2)
-        w = 1.0 / var
         n = np.bincount(flat, minlength=size + 1)[:size]
         cells = np.flatnonzero(n)
         if len(cells) == 0:
             return cells, np.empty(0, np.float32), np.empty(0, np.float32), np.empty(0, np.float32)
+        var = np.maximum(np.asarray(variances, np.float64), prm.min_variance_m2 * 1e-2)
+        w = 1.0 / var
+        # heights about the scan's mean: the second moment in float64 then loses nothing to cancellation
+        # (heights within +-100 m of it: below 1e-12 m^2)
+        z_ref = float(p[:, 2].mean())
+        z = p[:, 2].astype(np.float64) - z_ref
+        wz = w * z
         W = np.bincount(flat, weights=w, minlength=size + 1)[cells]
-        m = np.bincount(flat, weights=w * z, minlength=size + 1)[cells] / W
-        # spread about the cell's mean (centred per point: no cancellation in float64)
-        m_of = np.zeros(size + 1)
-        m_of[cells] = m
-        dz = z - m_of[flat]
-        s2 = np.bincount(flat, weights=w * dz * dz, minlength=size + 1)[cells] / W
+        m = np.bincount(flat, weights=wz, minlength=size + 1)[cells] / W
+        s2 = np.maximum(np.bincount(flat, weights=wz * z, minlength=size + 1)[cells] / W - m * m, 0.0)
         nc = n[cells].astype(np.float64)
         sigma2 = nc / W  # harmonic mean of the points' variances
         tol2 = prm.surface_tolerance_m ** 2
@@ -212,18 +214,16 @@ class ElevationMap:
             ct = cells[two]
             f, zs, ws = f[top], zs[top], ws[top]
             Wt = np.bincount(f, weights=ws, minlength=size + 1)[ct]
-            mt = np.bincount(f, weights=ws * zs, minlength=size + 1)[ct] / Wt
-            mt_of = np.zeros(size + 1)
-            mt_of[ct] = mt
-            dzt = zs - mt_of[f]
+            wzt = ws * zs
+            mt = np.bincount(f, weights=wzt, minlength=size + 1)[ct] / Wt
             z_out, W_out, s2_out, n_out = m.copy(), W.copy(), s2.copy(), nc.copy()
             z_out[two], W_out[two] = mt, Wt
-            s2_out[two] = np.bincount(f, weights=ws * dzt * dzt, minlength=size + 1)[ct] / Wt
+            s2_out[two] = np.maximum(np.bincount(f, weights=wzt * zs, minlength=size + 1)[ct] / Wt - mt * mt, 0.0)
             n_out[two] = np.bincount(f, minlength=size + 1)[ct]
         var_z = np.maximum(1.0 / W_out, s2_out / n_out) if prm.empirical_variance else 1.0 / W_out
         if independent_per_cell is not None:
             var_z *= n_out / np.minimum(n_out, float(independent_per_cell))
-        return cells, z_out.astype(np.float32), var_z.astype(np.float32), n_out.astype(np.float32)
+        return cells, (z_out + z_ref).astype(np.float32), var_z.astype(np.float32), n_out.astype(np.float32)
 
     def _fuse(self, cells: NDArray[np.int64], z: F32, var_z: F32) -> tuple[int, int, float | None]:
         """The gate and update per cell; (resets, cells seen lower, median squared innovation or None)."""
@@ -263,7 +263,9 @@ class ElevationMap:
             return 0
         x, y = self.geom.cell_centers()
         q = np.stack([x.ravel()[cand], y.ravel()[cand]], axis=1)
-        ray_z = lowest_ray_height(np.asarray(origin), np.asarray(points), q, p.visibility_bin_deg,
+        pts = np.asarray(points)
+        every = -(-len(pts) // p.visibility_max_rays)  # ceil: dense clouds are strided, not cut
+        ray_z = lowest_ray_height(np.asarray(origin), pts[::every], q, p.visibility_bin_deg,
                                   beyond_m=2 * p.resolution_m, step_m=p.resolution_m)
         h = self.h.ravel()[cand]
         sigma = np.sqrt(self.var.ravel()[cand])

@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
+import cv2
 import numpy as np
 from numpy.typing import NDArray
 
@@ -123,8 +124,11 @@ def check_rigid(T_in: FloatArray, what: str, tol: float = 1e-3) -> NDArray[np.fl
 def transform_points(T: FloatArray, points: FloatArray) -> NDArray[np.float32]:
     """Apply a 4x4 transform to (N, 3) points; returns float32 (N, 3)."""
     T = np.asarray(T, np.float64)
-    p = np.asarray(points, np.float32)
-    return (p @ T[:3, :3].T.astype(np.float32) + T[:3, 3].astype(np.float32)).astype(np.float32, copy=False)
+    p = np.ascontiguousarray(points, np.float32).reshape(-1, 1, 3)
+    if len(p) == 0:
+        return np.empty((0, 3), np.float32)
+    out = cv2.transform(p, T[:3].astype(np.float32)).reshape(-1, 3)  # one pass, SIMD
+    return np.asarray(out, np.float32)
 
 
 def rot_z(yaw_rad: float) -> NDArray[np.float64]:

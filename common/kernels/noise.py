@@ -14,12 +14,13 @@ F32 = NDArray[np.float32]
 FArr = NDArray[np.floating]
 
 
-def _ray(points_odom: FArr, origin: FArr) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Range r [m] and the squared vertical direction cosine uz^2 of each ray origin -> point."""
-    v = np.asarray(points_odom, np.float64) - np.asarray(origin, np.float64).reshape(1, 3)
-    r2 = np.einsum("ij,ij->i", v, v)
-    r = np.sqrt(np.maximum(r2, 1e-12))
-    uz2 = v[:, 2] ** 2 / np.maximum(r2, 1e-12)
+def _ray(points_odom: FArr, origin: FArr) -> tuple[F32, F32]:
+    """Range r [m] and the squared vertical direction cosine uz^2 of each ray origin -> point (float32:
+    ranges of a few hundred metres keep six significant digits, far finer than any sensor's noise)."""
+    v = np.asarray(points_odom, np.float32) - np.asarray(origin, np.float32).reshape(1, 3)
+    r2 = np.maximum(np.einsum("ij,ij->i", v, v), np.float32(1e-12))
+    r = np.sqrt(r2)
+    uz2 = v[:, 2] * v[:, 2] / r2
     return r, uz2
 
 
@@ -30,19 +31,22 @@ def lidar_variance(points_odom: FArr, origin: FArr, range_sigma_m: float, angula
     direction cosine and ``r`` its range (VLP-16: sigma_r = 0.03 m).
     """
     r, uz2 = _ray(points_odom, origin)
-    return (uz2 * range_sigma_m**2 + (1.0 - uz2) * (r * angular_sigma_rad) ** 2).astype(np.float32)
+    ra = r * np.float32(angular_sigma_rad)
+    out: F32 = uz2 * np.float32(range_sigma_m**2) + (np.float32(1.0) - uz2) * ra * ra
+    return out
 
 
 def stereo_variance(points_odom: FArr, origin: FArr, depth_m: FArr, focal_px: float, baseline_m: float,
-                    disparity_sigma_px: float) -> F32:
+                    disparity_sigma_px: float | FArr) -> F32:
     """Height variance of stereo/depth points: ``sigma_z = z^2 * sigma_d / (f * B)`` along the ray.
 
-    ``depth_m`` is each point's depth along the optical axis. The error lies along the viewing ray
-    (scaled by range / depth) and is projected onto the vertical. ZED-2: B = 0.12 m, sigma_d = 0.15 px.
+    ``depth_m`` is each point's depth along the optical axis; ``disparity_sigma_px`` one value or one per
+    point. The error lies along the viewing ray (scaled by range / depth) and is projected onto the
+    vertical. ZED-2: B = 0.12 m, sigma_d = 0.15 px.
     """
     r, uz2 = _ray(points_odom, origin)
     z = np.maximum(np.asarray(depth_m, np.float64), 1e-6)
-    sigma_ray = z**2 * disparity_sigma_px / (focal_px * baseline_m) * (r / z)
+    sigma_ray = z**2 * np.asarray(disparity_sigma_px, np.float64) / (focal_px * baseline_m) * (r / z)
     return (uz2 * sigma_ray**2).astype(np.float32)
 
 

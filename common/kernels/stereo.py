@@ -85,6 +85,44 @@ def sgbm_disparity(left: NDArray[Any], right: NDArray[Any], num_disparities: int
     return disp
 
 
+def texture_levels(gray: NDArray[np.uint8], block_size: int) -> NDArray[np.float32]:
+    """Standard deviation of the grey levels over each pixel's ``block_size`` square: how much texture a
+    matching window has to work with (a flat patch matches anywhere along its row)."""
+    g = np.asarray(gray, np.float32)
+    k = (block_size, block_size)
+    mu = cv2.boxFilter(g, cv2.CV_32F, k)
+    var = cv2.boxFilter(g * g, cv2.CV_32F, k) - mu * mu
+    return np.sqrt(np.maximum(var, 0.0)).astype(np.float32)
+
+
+def reliable_disparity(disp: NDArray[np.float32], left: NDArray[Any], block_size: int, min_texture: float,
+                       sigma_px: float) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    """Disparity kept where the matching window had at least ``min_texture`` grey levels of texture, and
+    a standard deviation [px] per kept pixel: ``sqrt(sigma_px^2 + local variance)``, the local variance
+    over the valid pixels of its 3 x 3 neighbourhood (a match that disagrees with its neighbours, or sits
+    on a depth edge, is less certain). NaN where dropped.
+
+    :param disp: (H, W) disparity [px], NaN = none (from :func:`sgbm_disparity`).
+    :param left: the left image the disparity belongs to (grey or RGB uint8).
+    :raises InvalidInput: on a shape mismatch or a bad image.
+    """
+    g = to_gray(left, "left")
+    d = np.asarray(disp, np.float32)
+    if d.shape != g.shape:
+        raise InvalidInput("disparity", f"shape {d.shape} differs from the image's {g.shape}", "shape")
+    out = np.where(texture_levels(g, block_size) >= min_texture, d, np.float32(np.nan)).astype(np.float32)
+    valid = np.isfinite(out).astype(np.float32)
+    v = np.where(valid > 0, out, 0.0).astype(np.float32)
+    n = cv2.boxFilter(valid, cv2.CV_32F, (3, 3), normalize=False)
+    s1 = cv2.boxFilter(v, cv2.CV_32F, (3, 3), normalize=False)
+    s2 = cv2.boxFilter(v * v, cv2.CV_32F, (3, 3), normalize=False)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        local = np.maximum(s2 / n - (s1 / n) ** 2, 0.0)
+    sigma = np.sqrt(np.float32(sigma_px) ** 2 + np.nan_to_num(local, nan=0.0)).astype(np.float32)
+    sigma[~np.isfinite(out)] = np.nan
+    return out, sigma
+
+
 def stereo_to_points(left: NDArray[Any], right: NDArray[Any], K: NDArray[np.floating], baseline_m: float,
                      doffs_px: float = 0.0, max_depth_m: float = 10.0, num_disparities: int = 128,
                      block_size: int = 5, stride: int = 1) -> NDArray[np.float32]:

@@ -39,6 +39,14 @@ class MapperParams(BaseModel):
                              "stereo pixels share their matching window, so their errors are correlated)")
     sgbm_num_disparities: int = Field(64, ge=16, multiple_of=16)
     sgbm_block_size: int = Field(5, ge=1)
+    sgbm_uniqueness_ratio: int = Field(30, ge=0, le=100,
+                                       description="margin [%] by which a match's cost must beat the runner-up")
+    sgbm_min_texture: float = Field(2.0, ge=0.0, description="grey-level std over the matching window below "
+                                                            "which a match is dropped (flat patches match anywhere)")
+    sgbm_disparity_sigma_px: float = Field(
+        0.5, gt=0.0, description="disparity deviation of a good semi-global match [px] (stereo pairs; measured)")
+    sgbm_max_range_m: float = Field(3.0, gt=0.0, description="stereo-pair points farther than this are dropped "
+                                                            "(at f B = 24 px m, 3 m is 8 px of disparity)")
     # features
     step_radius_cells: int = Field(
         1, ge=0, description="0: step to the 4-neighbours; >0: highest minus lowest in the (2r+1)^2 window")

@@ -17,7 +17,7 @@ def test_bench_mapper_prints_json_and_table() -> None:
     assert out.returncode == 0, out.stderr
     fig = json.loads(out.stdout.strip().splitlines()[-1])
     for k in ("scan_integrate_ms", "scan_reference_pointwise_ms", "cloud_big_integrate_ms", "features_200x200_ms",
-              "features_1000x1000_ms", "points_per_s_millions"):
+              "features_1000x1000_ms", "points_per_s_millions", "blackbox_scan_p50_ms", "blackbox_cloud_big_p50_ms"):
         assert fig[k] > 0, k
     assert any(line.startswith("scan_integrate_ms ") for line in out.stdout.splitlines())  # the table
 

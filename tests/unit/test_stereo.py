@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from common.errors import InvalidInput
-from common.kernels.stereo import sgbm_disparity, stereo_to_points, to_gray
+from common.kernels.stereo import reliable_disparity, sgbm_disparity, stereo_to_points, to_gray
 
 H, W, SHIFT = 120, 240, 24
 F, B = 300.0, 0.1
@@ -94,3 +94,40 @@ def test_a_pair_narrower_than_the_search_range_is_rejected_not_crashed(width: in
     with pytest.raises(InvalidInput, match="wide"):
         sgbm_disparity(img, img, num_disparities=64, block_size=5)
     assert sgbm_disparity(np.zeros((8, 65), np.uint8), np.zeros((8, 65), np.uint8), 64, 5).shape == (8, 65)
+
+
+def test_matches_in_flat_patches_are_dropped_and_noisy_ones_less_certain() -> None:
+    left, _ = textured_pair()
+    left = left.copy()
+    left[:, :60] = 128  # a flat, untextured band: a match there could be anywhere along the row
+    disp = np.full((H, W), float(SHIFT), np.float32)
+    disp[50:53, 150:153] += np.array([[0, 3, 0], [-3, 0, 3], [0, -3, 0]], np.float32)  # a disagreeing blob
+    kept, sigma = reliable_disparity(disp, left, block_size=5, min_texture=2.0, sigma_px=0.5)
+    assert np.isnan(kept[:, :57]).all() and np.isfinite(kept[:, 70:]).all()
+    assert np.isnan(sigma[:, :57]).all()
+    assert float(sigma[20, 100]) == pytest.approx(0.5)  # smooth disparity: the base deviation
+    assert float(sigma[51, 151]) > 2.0  # its neighbours disagree by 3 px
+
+
+def test_reliable_disparity_rejects_a_shape_mismatch() -> None:
+    left, _ = textured_pair()
+    with pytest.raises(InvalidInput):
+        reliable_disparity(np.zeros((H, W - 1), np.float32), left, 5, 2.0, 0.5)
+
+
+def test_a_pair_becomes_points_with_a_variance_per_disparity_and_a_range_limit() -> None:
+    from common.messages import StereoPair
+    from services.mapper.pipeline import from_stereo
+    from services.mapper.settings import MapperParams
+
+    left, right = textured_pair()  # Z = F B / 24 = 1.25 m everywhere
+    pair = StereoPair(stamp_ns=1, frame_id="camera_front", camera="front", left=left, right=right, K=K,
+                      baseline_m=B, T_odom_camera=np.eye(4))
+    p = MapperParams(sgbm_num_disparities=48, depth_stride=1)
+    m = from_stereo(pair, p)
+    assert len(m.points) > 0.5 * H * W and m.kind == "stereo"
+    assert np.allclose(m.points[:, 2], F * B / SHIFT, atol=0.05)
+    # the variance follows the matcher's disparity deviation: twice the deviation, four times the variance
+    wide = from_stereo(pair, p.model_copy(update={"sgbm_disparity_sigma_px": 1.0}))
+    assert float(np.median(wide.variance) / np.median(m.variance)) == pytest.approx(4.0, rel=0.15)
+    assert len(from_stereo(pair, p.model_copy(update={"sgbm_max_range_m": 1.0})).points) == 0

@@ -28,12 +28,21 @@ def table7(res: dict[str, Any]) -> str:
         if "reference" in res["lidar"]:  # the plain per-cell mean of the same points, same cells
             lines.append(_row("  plain mean", res["lidar"]["reference"]["mae"][feat],
                               res["lidar_stereo"]["reference"]["mae"][feat]))
+    if "lidar_pairs" in res:
+        lines.append("LiDAR + stereo pairs through the mapper's matcher | its plain mean:")
+        for feat in PAPER_TABLE7_NEAR:
+            lines.append(_row(feat, res["lidar_pairs"]["mae"][feat], res["lidar_pairs"]["reference"]["mae"][feat]))
     if "lidar_static" in res:
         lines.append(f"standing still ({res['static_duration_s']:g} s at {res['start_s_m']:g} m):")
         for feat in PAPER_TABLE7_NEAR:
             lines.append(_row(feat, res["lidar_static"]["mae"][feat], res["lidar_stereo_static"]["mae"][feat]))
             lines.append(_row("  plain mean", res["lidar_static"]["reference"]["mae"][feat],
                               res["lidar_stereo_static"]["reference"]["mae"][feat]))
+        if "lidar_pairs_static" in res:
+            lines.append("standing still, LiDAR + stereo pairs | its plain mean:")
+            for feat in PAPER_TABLE7_NEAR:
+                lines.append(_row(feat, res["lidar_pairs_static"]["mae"][feat],
+                                  res["lidar_pairs_static"]["reference"]["mae"][feat]))
     for key in ("tiers",):
         if key in res["lidar"]:
             lines.append(f"{'segmenter tiers (frames)':28s} {res['lidar'][key]} | {res['lidar_stereo'][key]}")
@@ -74,6 +83,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                          "in real time; default: the same processing in simulated time, in this process")
     ap.add_argument("--static", type=float, default=10.0, metavar="S",
                     help="also stand still for S simulated seconds at the start (0: skip)")
+    ap.add_argument("--pairs", action="store_true",
+                    help="also run LiDAR + the cameras' rectified stereo pairs through the mapper's own matcher")
     ap.add_argument("--course", choices=["lanes", "blocks"], default="lanes",
                     help="the simulator's course: lanes (the first) or blocks (the second, docs/simulator.md)")
     ap.add_argument("--model", type=Path, metavar="ONNX",
@@ -89,6 +100,6 @@ def main(argv: Sequence[str] | None = None) -> int:
             res[name] = run_live(a.seed, a.duration, a.start, depth,
                                  {"TTA_SEGMENTER__MODEL_PATH": str(a.model.resolve())} if a.model else None)
     else:
-        res = evaluate(a.seed, a.duration, a.start, segmenter, a.course, a.static)
+        res = evaluate(a.seed, a.duration, a.start, segmenter, a.course, a.static, a.pairs)
     sys.stdout.write(table7(res) + "\n\n" + table8(res, a.seed) + "\n" + json.dumps(res) + "\n")
     return 0
