@@ -6,9 +6,10 @@ window around it, each weighted by ``1 / variance`` (or 1 without variances), an
 ``atan(sqrt(b^2 + c^2))``. Sparse rings of LiDAR returns on a slope, or millimetre noise between
 neighbouring 5 cm cells, disturb a 2-cell difference far more than a fit over a wider window.
 
-Window sums are box filters over the grid (no per-cell Python): with per-cell weights ``w``, positions
-``x = ix res``, ``y = iy res`` and heights ``z``, the centred second moments of each window give the
-normal equations ``[Sxx Sxy; Sxy Syy] [b c] = [Sxz Syz]``.
+Window sums are correlations over the grid (no per-cell Python): with per-cell weights ``w``, each
+window's cells at offsets ``(dx, dy)`` from its centre and heights ``z``, the centred second moments of
+each window give the normal equations ``[Sxx Sxy; Sxy Syy] [b c] = [Sxz Syz]``. Offsets of at most
+``r res`` keep the moments small, so the whole fit runs in float32.
 """
 
 from __future__ import annotations
@@ -28,9 +29,11 @@ MIN_PLANE_SAMPLES = 4
 MIN_SPREAD = 1e-3
 
 
-def _sum(a: NDArray[np.float64], size: int) -> NDArray[np.float64]:
-    return np.asarray(cv2.boxFilter(a, cv2.CV_64F, (size, size), normalize=False,
-                                    borderType=cv2.BORDER_CONSTANT), np.float64)
+def _corr(a: NDArray[np.float32], kernel: NDArray[np.float32]) -> NDArray[np.float32]:
+    """``sum over the window of kernel[i, j] * a[x + i - r, y + j - r]`` (zeros outside the grid)."""
+    out: NDArray[np.float32] = np.asarray(cv2.filter2D(a, cv2.CV_32F, kernel, borderType=cv2.BORDER_CONSTANT),
+                                          np.float32)
+    return out
 
 
 def slope_plane_deg(elevation: NDArray[np.floating], resolution_m: float, radius_cells: int,
@@ -47,7 +50,7 @@ def slope_plane_deg(elevation: NDArray[np.floating], resolution_m: float, radius
     :raises GeometryMismatch: a non-2-D elevation, or a variance of another shape.
     :raises InvalidInput: a radius below 1 or a resolution that is not a positive finite number.
     """
-    z = np.asarray(elevation, np.float64)
+    z = np.asarray(elevation, np.float32)
     if z.ndim != 2 or min(z.shape) < 1:
         raise GeometryMismatch("elevation", "a 2-D (nx, ny) array, nx, ny >= 1", z.shape)
     if isinstance(radius_cells, bool) or int(radius_cells) != radius_cells or radius_cells < 1:
@@ -56,34 +59,39 @@ def slope_plane_deg(elevation: NDArray[np.floating], resolution_m: float, radius
         raise InvalidInput("resolution_m", f"expected a finite value > 0, got {resolution_m!r}")
     known = np.isfinite(z)
     if variance is None:
-        w = known.astype(np.float64)
+        w = known.astype(np.float32)
     else:
-        v = np.asarray(variance, np.float64)
+        v = np.asarray(variance, np.float32)
         if v.shape != z.shape:
             raise GeometryMismatch("variance", z.shape, v.shape)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            w = np.where(known & (v > 0), 1.0 / v, 0.0)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            w = np.where(known & (v > 0), np.float32(1.0) / v, np.float32(0.0)).astype(np.float32)
         w[~np.isfinite(w)] = 0.0
-    size = 2 * int(radius_cells) + 1
-    nx, ny = z.shape
-    # Positions relative to the grid's middle keep the sums small; only differences within a window matter.
-    x = ((np.arange(nx, dtype=np.float64) - nx // 2) * resolution_m)[:, None] * np.ones((1, ny))
-    y = np.ones((nx, 1)) * ((np.arange(ny, dtype=np.float64) - ny // 2) * resolution_m)[None, :]
-    zw = np.where(w > 0, z, 0.0)
-    if np.any(w > 0):  # a reference height out of the sums, as for roughness (large altitudes)
-        zw = np.where(w > 0, zw - float(zw[w > 0].mean()), 0.0)
-    sw, sx, sy = _sum(w, size), _sum(w * x, size), _sum(w * y, size)
-    sxx, syy, sxy = _sum(w * x * x, size), _sum(w * y * y, size), _sum(w * x * y, size)
-    sz, sxz, syz = _sum(w * zw, size), _sum(w * x * zw, size), _sum(w * y * zw, size)
-    n = _sum(known.astype(np.float64) * (w > 0), size)
+    r = int(radius_cells)
+    used = w > 0
+    zw = np.zeros_like(z)
+    if used.any():  # a reference height out of the sums, as for roughness (large altitudes)
+        zw[used] = z[used] - np.float32(z[used].mean())
+    wz = w * zw
+    # Window sums in each window's own coordinates (offsets -r..r cells from its centre): correlation
+    # kernels, so the moments stay small and float32 loses nothing to cancellation.
+    off = (np.arange(-r, r + 1, dtype=np.float32) * np.float32(resolution_m))
+    kx = np.repeat(off[:, None], 2 * r + 1, axis=1)  # offset along axis 0 (x)
+    ky = kx.T.copy()  # offset along axis 1 (y)
+    box = np.ones_like(kx)
+    sw, sx, sy = _corr(w, box), _corr(w, kx), _corr(w, ky)
+    sxx, syy, sxy = _corr(w, kx * kx), _corr(w, ky * ky), _corr(w, kx * ky)
+    sz, sxz, syz = _corr(wz, box), _corr(wz, kx), _corr(wz, ky)
+    n = _corr(used.astype(np.float32), box)
     with np.errstate(divide="ignore", invalid="ignore"):
         cxx, cyy, cxy = sxx - sx * sx / sw, syy - sy * sy / sw, sxy - sx * sy / sw
         cxz, cyz = sxz - sx * sz / sw, syz - sy * sz / sw
         det = cxx * cyy - cxy * cxy
         b = (cyy * cxz - cxy * cyz) / det
         c = (cxx * cyz - cxy * cxz) / det
-        spread = det / (sw * sw * resolution_m**4)
-        out = np.degrees(np.arctan(np.hypot(b, c))).astype(np.float32)
-    ok = known & (n >= MIN_PLANE_SAMPLES - 0.5) & (spread > MIN_SPREAD) & np.isfinite(out)
-    out[~ok] = np.nan
+        spread = det / (sw * sw * np.float32(resolution_m**4))
+        grad = np.sqrt(b * b + c * c)
+    ok = known & (n >= MIN_PLANE_SAMPLES - 0.5) & (spread > MIN_SPREAD) & np.isfinite(grad)
+    out = np.full(z.shape, np.nan, np.float32)
+    out[ok] = np.degrees(np.arctan(grad[ok]))
     return out
