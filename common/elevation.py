@@ -163,7 +163,7 @@ class ElevationMap:
         """
         cleared = self.clear_seen_through(ray_origin, points) if ray_origin is not None else 0
         scale = self.noise_scale.get(source_bit, 1.0)
-        cells, z, var_z, count = self.reduce_scan(points, np.asarray(variances, np.float64) * scale,
+        cells, z, var_z, count = self.reduce_scan(points, variances if scale == 1.0 else np.asarray(variances) * scale,
                                                   independent_per_cell)
         if len(cells) == 0:
             return ScanStats(0, 0, 0, cleared)

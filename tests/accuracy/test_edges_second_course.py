@@ -1,0 +1,105 @@
+"""Edges, holes and slopes on the second course (kerbs of 5-25 cm approached straight and at 45 deg,
+stairs, two holes, slopes of 10-30 deg), read as the robot approaches them, one full lap.
+
+An edge reads the 95th percentile of ``step_m`` over its patch, a hole the median height of the ring
+around it minus its lowest mapped cell; each is the median over the snapshots taken 0.5-3 m from the
+patch. Full tables: docs/accuracy.md."""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing as mp
+
+import numpy as np
+import pytest
+
+from common import layers as L
+from common.gridmap import geometry_of
+from common.messages import GridMap
+from services.sim.course import Patch
+from services.sim.world import make_world
+from tools.evaluation import harness
+
+log = logging.getLogger(__name__)
+pytestmark = pytest.mark.slow
+WORLD = make_world("blocks", 0)
+PATCHES = {p.name: p for p in WORLD.patches()}
+LAP_S = 153.0  # 76.6 m at 0.5 m/s
+
+
+def _reading(fused: GridMap, p: Patch) -> float | None:
+    g = geometry_of(fused)
+    x, y = g.cell_centers()
+    r = p.rect
+    inside = (x >= r.x0) & (x < r.x1) & (y >= r.y0) & (y < r.y1)
+    if p.feature == "hole":
+        e = fused.layers[L.ELEVATION]
+        ring = (x >= r.x0 - 0.3) & (x < r.x1 + 0.3) & (y >= r.y0 - 0.3) & (y < r.y1 + 0.3) & ~inside
+        k, ring = inside & np.isfinite(e), ring & np.isfinite(e)
+        return float(np.median(e[ring]) - np.min(e[k])) if k.sum() >= 3 and ring.sum() >= 10 else None
+    if p.feature == "edge":
+        s = fused.layers[L.STEP_M]
+        k = inside & np.isfinite(s)
+        return float(np.percentile(s[k], 95)) if k.sum() >= 0.5 * inside.sum() else None
+    v = fused.layers[L.SLOPE_DEG]
+    k = inside & np.isfinite(v)
+    return float(np.median(v[k])) if k.sum() >= 0.5 * inside.sum() else None
+
+
+def lap(stereo: bool) -> dict[str, float]:
+    """One lap; per patch the median reading over the snapshots 0.5-3 m from it."""
+    seen: dict[str, list[float]] = {n: [] for n in PATCHES}
+    score = harness._score
+
+    def spy(fused: GridMap, *args: object) -> None:
+        score(fused, *args)  # type: ignore[arg-type]
+        rx, ry = fused.robot_xy
+        for p in PATCHES.values():
+            r = p.rect
+            if 0.5 <= float(np.hypot(max(r.x0 - rx, 0, rx - r.x1), max(r.y0 - ry, 0, ry - r.y1))) <= 3.0:
+                value = _reading(fused, p)
+                if value is not None:
+                    seen[p.name].append(value)
+
+    harness._score = spy  # type: ignore[assignment]
+    try:
+        harness.drive(0, 0.0, LAP_S, stereo_depth=stereo, course="blocks")
+    finally:
+        harness._score = score  # type: ignore[assignment]
+    return {n: float(np.median(v)) for n, v in seen.items() if v}
+
+
+@pytest.fixture(scope="module")
+def laps() -> dict[bool, dict[str, float]]:
+    with mp.get_context("spawn").Pool(2) as pool:  # the two laps side by side on two cores
+        return dict(zip((False, True), pool.map(lap, [False, True]), strict=True))
+
+
+def nominal(p: Patch) -> float:
+    return p.slope_deg if p.feature == "none" and p.slope_deg else p.step_m
+
+
+@pytest.mark.parametrize("name", sorted(n for n, p in PATCHES.items() if p.feature in ("edge", "hole", "none")
+                                        and (p.feature != "none" or p.slope_deg >= 10)))
+def test_lidar_and_depth_read_every_edge_hole_and_slope(laps: dict[bool, dict[str, float]], name: str) -> None:
+    p = PATCHES[name]
+    got, want = laps[True].get(name), nominal(p)
+    log.info("%s: LiDAR %s, LiDAR + depth %s of %s", name, laps[False].get(name), got, want)
+    assert got is not None, f"{name} was never read from 0.5-3 m"
+    if p.feature == "none":  # a slope: within 3 deg
+        assert abs(got - want) <= 3.0
+    elif p.feature == "hole":  # its depth within 30 %
+        assert abs(got - want) <= 0.3 * want
+    else:  # an edge: at least 75 % of its height (measured: 79-100 %)
+        assert got >= 0.75 * want
+
+
+#: What the LiDAR alone does not read (measured, docs/accuracy.md): the 20 cm straight kerb (49 %), the
+#: 5 cm kerb at 45 deg (77 %), the holes (28-37 %: from a mast at 0.8 m their floor is out of sight).
+LIDAR_SHORT = {"kerb_20cm_0deg", "kerb_5cm_45deg", "hole_1_27cm", "hole_2_34cm"}
+
+
+@pytest.mark.parametrize("name", sorted(n for n, p in PATCHES.items() if p.feature == "edge" and n not in LIDAR_SHORT))
+def test_the_lidar_alone_reads_the_other_edges(laps: dict[bool, dict[str, float]], name: str) -> None:
+    got = laps[False].get(name)
+    assert got is not None and got >= 0.8 * PATCHES[name].step_m, (name, got)
