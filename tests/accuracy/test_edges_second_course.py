@@ -94,8 +94,9 @@ def test_lidar_and_depth_read_every_edge_hole_and_slope(laps: dict[bool, dict[st
         assert got >= 0.75 * want
 
 
-#: What the LiDAR alone does not read (measured, docs/accuracy.md): the 20 cm straight kerb (49 %), the
-#: 5 cm kerb at 45 deg (77 %), the holes (28-37 %: from a mast at 0.8 m their floor is out of sight).
+#: What the LiDAR alone does not read (measured, docs/accuracy.md): the 20 cm straight kerb (49 %: the
+#: ground in front of it stays inside the LiDAR's 3 m blind ring as the robot comes off the slab before
+#: it), the 5 cm kerb at 45 deg (77 %), the holes (28-37 %: from a mast at 0.8 m their floor is out of sight).
 LIDAR_SHORT = {"kerb_20cm_0deg", "kerb_5cm_45deg", "hole_1_27cm", "hole_2_34cm"}
 
 
