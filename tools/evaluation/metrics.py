@@ -11,6 +11,7 @@ from numpy.typing import NDArray
 
 from common import layers as L
 from common.geometry import GridGeometry
+from common.kernels.features import step_m
 from services.sim.course import Patch
 from tools.evaluation.truth import Truth
 
@@ -18,6 +19,9 @@ from tools.evaluation.truth import Truth
 BINS_M: tuple[float, ...] = (0.0, 0.5, 1.0, 2.0, 5.0)
 #: Feature layer -> (display name, unit factor to the table's unit).
 FEATURES = {L.STEP_M: ("step_cm", 100.0), L.ROUGHNESS_M: ("roughness_cm", 100.0), L.SLOPE_DEG: ("slope_deg", 1.0)}
+#: The paper's step (largest difference to the 4-neighbours), from the elevation of map and truth alike,
+#: next to the published ``step_m`` (highest minus lowest in the step window), which is another quantity.
+PAPER_STEP = "step_4n_cm"
 
 
 @dataclass
@@ -25,7 +29,8 @@ class Accuracy:
     """Running sums over snapshots."""
 
     abs_err: dict[str, NDArray[np.float64]] = field(default_factory=lambda: {
-        n: np.zeros(len(BINS_M) - 1) for n, _ in FEATURES.values()})
+        n: np.zeros(len(BINS_M) - 1) for n in [*(name for name, _ in FEATURES.values()), PAPER_STEP]})
+    count_4n: NDArray[np.float64] = field(default_factory=lambda: np.zeros(len(BINS_M) - 1))
     count: NDArray[np.float64] = field(default_factory=lambda: np.zeros(len(BINS_M) - 1))
     snapshots: int = 0
     covered: int = 0
@@ -42,12 +47,16 @@ class Accuracy:
         x, y = geom.cell_centers()
         r = np.hypot(x - robot_xy[0], y - robot_xy[1])
         known = np.isfinite(layers[L.ELEVATION])
+        step4_map, step4_true = step_m(layers[L.ELEVATION]), step_m(truth.elevation)
         for i in range(len(BINS_M) - 1):
             in_bin = (r >= BINS_M[i]) & (r < BINS_M[i + 1])
             both = in_bin & np.all([np.isfinite(layers[k]) & np.isfinite(truth.features[k]) for k in FEATURES], 0)
             self.count[i] += both.sum()
             for k, (name, unit) in FEATURES.items():
                 self.abs_err[name][i] += unit * np.abs(layers[k][both] - truth.features[k][both]).sum()
+            both4 = both & np.isfinite(step4_map) & np.isfinite(step4_true)
+            self.count_4n[i] += both4.sum()
+            self.abs_err[PAPER_STEP][i] += 100.0 * np.abs(step4_map[both4] - step4_true[both4]).sum()
         near = r < BINS_M[-1]
         self.coverable += int(near.sum())
         self.covered += int((near & known).sum())
@@ -78,7 +87,8 @@ class Accuracy:
     def summary(self) -> dict[str, object]:
         """MAE per feature and range bin, coverage, agreement, per-patch medians over snapshots."""
         with np.errstate(invalid="ignore", divide="ignore"):
-            mae = {name: (self.abs_err[name] / self.count).round(3).tolist() for name in self.abs_err}
+            mae = {name: (self.abs_err[name] / (self.count_4n if name == PAPER_STEP else self.count)).round(3).tolist()
+                   for name in self.abs_err}
         return {
             "bins_m": list(BINS_M),
             "mae": mae,

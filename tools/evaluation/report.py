@@ -13,8 +13,10 @@ from services.segmenter.settings import SegmenterParams
 from services.sim.world import make_world
 from tools.evaluation.harness import evaluate
 
-#: Beycimen et al., Table 7, near field: LiDAR only vs LiDAR + stereo (fused) MAE.
-PAPER_TABLE7_NEAR = {"step_cm": (1.20, 0.62), "roughness_cm": (0.80, 0.34), "slope_deg": (1.00, 0.50)}
+#: Beycimen et al., Table 7, near field: LiDAR only vs LiDAR + stereo (fused) MAE. ``step_4n_cm`` is the
+#: paper's step (to the 4-neighbours); ``step_cm`` the published ``step_m`` (the step window's range).
+PAPER_TABLE7_NEAR = {"step_cm": (1.20, 0.62), "step_4n_cm": (1.20, 0.62), "roughness_cm": (0.80, 0.34),
+                     "slope_deg": (1.00, 0.50)}
 
 
 def table7(res: dict[str, Any]) -> str:

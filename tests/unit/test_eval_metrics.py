@@ -1,0 +1,30 @@
+"""The accuracy metrics of ``tta eval`` on hand-made maps: the published step and the paper's step."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from common import layers as L
+from common.geometry import GridGeometry
+from common.kernels.features import compute_features
+from tools.evaluation.metrics import Accuracy
+from tools.evaluation.truth import Truth
+
+
+def test_the_paper_step_and_the_published_step_are_both_scored() -> None:
+    g = GridGeometry.centered((0.0, 0.0), (2.0, 2.0), 0.1)  # 20 x 20
+    flat = np.zeros(g.shape, np.float32)
+    bump = flat.copy()
+    bump[10, 10] = 0.1  # one cell 10 cm high, at 0.05 m from the robot
+    feats = compute_features(bump, 0.1, step_radius_cells=1)
+    truth = Truth(flat, np.zeros(g.shape, np.uint8), compute_features(flat, 0.1, step_radius_cells=1),
+                  np.ones(g.shape, np.float32))
+    acc = Accuracy()
+    acc.add(g, {L.ELEVATION: bump, **feats}, truth, (0.0, 0.0), ())
+    s = acc.summary()
+    n = np.asarray(s["cells_compared_per_bin"], float)  # type: ignore[arg-type]
+    near = n[0]  # cells within 0.5 m of the robot
+    # paper's step: the bump and its 4 neighbours read 10 cm; the window step: the bump's 3 x 3 window
+    assert s["mae"]["step_4n_cm"][0] == pytest.approx(5 * 10.0 / near, abs=1e-3)  # type: ignore[index]
+    assert s["mae"]["step_cm"][0] == pytest.approx(9 * 10.0 / near, abs=1e-3)  # type: ignore[index]
