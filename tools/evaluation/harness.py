@@ -147,12 +147,13 @@ def _score(fused: GridMap, rig: Rig, t: Tunables, p: MapperParams, t_s: float, r
 
 def evaluate(seed: int = 0, duration_s: float = 28.0, start_s_m: float = 21.0,
              segmenter: SegmenterParams | None = None, course: Course = "lanes",
-             static_s: float = 0.0, pairs: bool = False) -> dict[str, object]:
+             static_s: float = 0.0, pairs: bool = False, sensor_height_m: float | None = None) -> dict[str, object]:
     """LiDAR-only and LiDAR + stereo depth runs over the same drive (and, with ``pairs``, LiDAR + the
     cameras' rectified pairs through the mapper's matcher), and (``static_s`` > 0) the same standing still
-    at its start for ``static_s``; their summaries side by side, each with its plain-mean reference."""
+    at its start for ``static_s``; their summaries side by side, each with its plain-mean reference.
+    ``sensor_height_m``: the LiDAR mast's height (None: the simulator's 0.8 m)."""
     out: dict[str, object] = {"seed": seed, "duration_s": duration_s, "start_s_m": start_s_m, "course": course,
-                              "static_duration_s": static_s}
+                              "static_duration_s": static_s, "sensor_height_m": sensor_height_m}
     runs: list[tuple[str, bool, bool, float, float | None]] = [("lidar", False, False, duration_s, None),
                                                                ("lidar_stereo", True, False, duration_s, None)]
     if pairs:
@@ -164,6 +165,6 @@ def evaluate(seed: int = 0, duration_s: float = 28.0, start_s_m: float = 21.0,
     for name, stereo, from_pairs, seconds, speed in runs:
         t0 = time.perf_counter()
         out[name] = drive(seed, start_s_m, seconds, stereo_depth=stereo, segmenter=segmenter, course=course,
-                          speed_mps=speed, stereo_pairs=from_pairs).summary()
+                          speed_mps=speed, stereo_pairs=from_pairs, sensor_height_m=sensor_height_m).summary()
         out[name + "_wall_s"] = round(time.perf_counter() - t0, 1)
     return out

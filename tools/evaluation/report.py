@@ -85,6 +85,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                          "in real time; default: the same processing in simulated time, in this process")
     ap.add_argument("--static", type=float, default=10.0, metavar="S",
                     help="also stand still for S simulated seconds at the start (0: skip)")
+    ap.add_argument("--sensor-height", type=float, metavar="M",
+                    help="the LiDAR mast's height, 0.5-1.5 m (default: the simulator's 0.8 m)")
     ap.add_argument("--pairs", action="store_true",
                     help="also run LiDAR + the cameras' rectified stereo pairs through the mapper's own matcher")
     ap.add_argument("--course", choices=["lanes", "blocks"], default="lanes",
@@ -93,6 +95,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="one segmentation model for every slot (e.g. models/prototype.onnx, the nearest-colour "
                          "lookup); default: the segmenter's configured slots and density switch")
     a = ap.parse_args(argv)
+    if a.sensor_height is not None and not 0.5 <= a.sensor_height <= 1.5:
+        ap.error("--sensor-height must be within 0.5-1.5 m")
     segmenter = SegmenterParams(model_path=a.model.resolve()) if a.model else None
     if a.live:
         from tools.evaluation.live import run_live
@@ -102,6 +106,6 @@ def main(argv: Sequence[str] | None = None) -> int:
             res[name] = run_live(a.seed, a.duration, a.start, depth,
                                  {"TTA_SEGMENTER__MODEL_PATH": str(a.model.resolve())} if a.model else None)
     else:
-        res = evaluate(a.seed, a.duration, a.start, segmenter, a.course, a.static, a.pairs)
+        res = evaluate(a.seed, a.duration, a.start, segmenter, a.course, a.static, a.pairs, a.sensor_height)
     sys.stdout.write(table7(res) + "\n\n" + table8(res, a.seed) + "\n" + json.dumps(res) + "\n")
     return 0
