@@ -28,3 +28,13 @@ def test_the_paper_step_and_the_published_step_are_both_scored() -> None:
     # paper's step: the bump and its 4 neighbours read 10 cm; the window step: the bump's 3 x 3 window
     assert s["mae"]["step_4n_cm"][0] == pytest.approx(5 * 10.0 / near, abs=1e-3)  # type: ignore[index]
     assert s["mae"]["step_cm"][0] == pytest.approx(9 * 10.0 / near, abs=1e-3)  # type: ignore[index]
+
+
+@pytest.mark.parametrize("height", ["0.4", "2"])
+def test_eval_refuses_a_mast_height_the_simulator_does_not_model(height: str,
+                                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    from tools.evaluation.report import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["--sensor-height", height])
+    assert e.value.code == 2 and "0.5-1.5 m" in capsys.readouterr().err
