@@ -15,14 +15,16 @@ measurement ``(z, var_z)``:
   share their matching window).
 
 Each source's point variances are scaled by a factor learnt from its normalised innovations (the median
-of ``d^2`` over the cells a scan updates, against chi-square(1)): a noise model off by a factor
-neither over-gates nor averages wrongly. Then, per cell, with ``d = (z - h) / sqrt(var + var_z)``:
+of ``d^2`` over the cells a scan updates, against chi-square(1)), never below 1: a model that is too
+optimistic is scaled up (while the robot drives, the motion update inflates the cells' variances and
+hides most of it). Then, per cell, with ``d = (z - h) / sqrt(var + var_z + gate_floor_m^2)``:
 
 - unknown cell: the cell takes the measurement;
 - ``d > mahalanobis_threshold`` (a taller surface) or ``d < -mahalanobis_threshold`` (a lower one): a
   change is accepted only on consistent evidence, when ``reset_after_scans`` (taller: an obstacle
   appears within two scans) or ``lower_after_scans`` measurements in a row say so, and the cell then
-  takes the latest; a single outlier changes nothing;
+  takes the latest; until then each such measurement leaves the height and adds
+  ``multi_height_noise_m2`` to the variance, so a single outlier changes nothing but certainty;
 - otherwise the 1-D Kalman update ``h = (var_z h + var z) / (var + var_z)``, ``var = var var_z / (var + var_z)``:
   repeated views of the same ground average down.
 
