@@ -75,9 +75,9 @@ class ElevationParams(BaseModel):
     gate_floor_m: float = Field(0.005, ge=0.0, le=10.0,
                                 description="added in quadrature to the gate's sigma: the terrain's variation "
                                             "within a cell, which points landing elsewhere in it see [m]")
-    adapt_noise: bool = Field(True, description="scale each source's point variances by its measured "
-                                                "normalised innovations (a noise model that is off by a factor "
-                                                "is corrected within a few scans)")
+    adapt_noise: bool = Field(True, description="scale each source's point variances up by its measured "
+                                                "normalised innovations (never below the model; see the "
+                                                "module doc for when it acts)")
     empirical_variance: bool = Field(True, description="a cell's measurement variance is at least its points' "
                                                        "spread / n (False: the noise model alone)")
     reset_after_scans: int = Field(2, ge=1, le=127,
@@ -196,16 +196,11 @@ class ElevationMap:
         # (heights within +-100 m of it: below 1e-12 m^2)
         z_ref = float(p[:, 2].mean())
         z = p[:, 2].astype(np.float64) - z_ref
-        wz = w * z
-        W = np.bincount(flat, weights=w, minlength=size + 1)[cells]
-        m = np.bincount(flat, weights=wz, minlength=size + 1)[cells] / W
-        s2 = np.maximum(np.bincount(flat, weights=wz * z, minlength=size + 1)[cells] / W - m * m, 0.0)
+        W, m, s2 = _moments(flat, w, z, cells, size)
         nc = n[cells].astype(np.float64)
         sigma2 = nc / W  # harmonic mean of the points' variances
-        tol2 = prm.surface_tolerance_m ** 2
-        two = s2 > prm.surface_sigmas ** 2 * sigma2 + tol2
-        z_out, W_out, s2_out, n_out = m, W, s2, nc
-        if two.any():
+        two = s2 > prm.surface_sigmas ** 2 * sigma2 + prm.surface_tolerance_m ** 2
+        if two.any():  # two surfaces: the same moments over the top band only
             two_of = np.zeros(size + 1, bool)
             two_of[cells[two]] = True
             sel = two_of[flat]
@@ -214,18 +209,12 @@ class ElevationMap:
             np.maximum.at(zmax, f, zs)
             top = zs >= zmax[f] - np.maximum(prm.top_band_sigmas * np.sqrt(vs), prm.surface_tolerance_m)
             ct = cells[two]
-            f, zs, ws = f[top], zs[top], ws[top]
-            Wt = np.bincount(f, weights=ws, minlength=size + 1)[ct]
-            wzt = ws * zs
-            mt = np.bincount(f, weights=wzt, minlength=size + 1)[ct] / Wt
-            z_out, W_out, s2_out, n_out = m.copy(), W.copy(), s2.copy(), nc.copy()
-            z_out[two], W_out[two] = mt, Wt
-            s2_out[two] = np.maximum(np.bincount(f, weights=wzt * zs, minlength=size + 1)[ct] / Wt - mt * mt, 0.0)
-            n_out[two] = np.bincount(f, minlength=size + 1)[ct]
-        var_z = np.maximum(1.0 / W_out, s2_out / n_out) if prm.empirical_variance else 1.0 / W_out
+            W[two], m[two], s2[two] = _moments(f[top], ws[top], zs[top], ct, size)
+            nc[two] = np.bincount(f[top], minlength=size + 1)[ct]
+        var_z = np.maximum(1.0 / W, s2 / nc) if prm.empirical_variance else 1.0 / W
         if independent_per_cell is not None:
-            var_z *= n_out / np.minimum(n_out, float(independent_per_cell))
-        return cells, (z_out + z_ref).astype(np.float32), var_z.astype(np.float32), n_out.astype(np.float32)
+            var_z *= nc / np.minimum(nc, float(independent_per_cell))
+        return cells, (m + z_ref).astype(np.float32), var_z.astype(np.float32), nc.astype(np.float32)
 
     def _fuse(self, cells: NDArray[np.int64], z: F32, var_z: F32) -> tuple[int, int, float | None]:
         """The gate and update per cell; (resets, cells seen lower, median squared innovation or None)."""
@@ -288,6 +277,17 @@ class ElevationMap:
             L.SOURCES: np.where(known, self.sources, np.nan).astype(np.float32),
             L.AGE_S: (now_s - self.updated_s).astype(np.float32),
         }
+
+
+def _moments(flat: NDArray[np.int64], w: NDArray[np.float64], z: NDArray[np.float64], cells: NDArray[np.int64],
+             size: int) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Per cell of ``cells``: the points' summed weight ``W``, weighted mean ``m`` and weighted spread
+    ``s^2`` (population, >= 0), from three bincounts over the points' flat cell indices."""
+    wz = w * z
+    W = np.bincount(flat, weights=w, minlength=size + 1)[cells].astype(np.float64)
+    m = np.bincount(flat, weights=wz, minlength=size + 1)[cells] / W
+    s2 = np.maximum(np.bincount(flat, weights=wz * z, minlength=size + 1)[cells] / W - m * m, 0.0)
+    return W, m, s2
 
 
 def _local_min(h: F32, radius_cells: int) -> F32:

@@ -112,9 +112,9 @@ def drive(seed: int = 0, start_s_m: float = 21.0, duration_s: float = 28.0, ster
                 run.points.append(m.points if m is not None else np.empty((0, 3), np.float32))
         else:
             img = rig.image(cam, cap)
-            rng: Image | StereoPair = rig.stereo(cam, cap, img.rgb) if stereo_pairs else img
-            msg = rng
-            m = builder.measure(rng) if stereo_depth and builder.wants(rng) else None
+            # the right eye is rendered only when its pair is measured
+            msg = rig.stereo(cam, cap, img.rgb) if stereo_pairs and stereo_depth else img
+            m = builder.measure(msg) if stereo_depth and builder.wants(msg) else None
             sem = seg.segment(img, t_s)
             run.tiers[sem.tier] += 1
             fusion.add_semantic(sem, t_s)
