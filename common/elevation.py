@@ -8,7 +8,11 @@ measurement ``(z, var_z)``:
   ``sigma^2`` the points' harmonic-mean variance) holds one surface: ``z = m``, unbiased;
 - a cell whose spread the noise does not explain holds two surfaces (an edge, an obstacle over the
   ground): the points within ``max(top_band_sigmas * sigma_i, surface_tolerance_m)`` of its highest
-  point form its top, and their mean is ``z`` (a wheel meets the top; an edge is not averaged away);
+  point form its top, the rest its lower surface, and ``z`` is the mean of the one that covers the
+  cell's centre, the surface whose points' centroid lies nearer to it (the top wins ties within
+  ``centre_margin_cells``; ``centre_surface`` False: always the top). An edge is not averaged away, and
+  the top of an edge that only reaches into a cell's far side (a riser's face, range noise along a
+  grazing ray) is not taken as the height of the cell in front of it;
 - ``var_z`` is honest: the larger of ``1 / sum(1/var_i)`` and the empirical ``s^2 / n`` (a noise model
   that is too optimistic does not make the map overconfident), scaled by ``n / min(n, k)`` for
   sensors whose points are not independent (``k`` independent points per cell: stereo depth pixels
@@ -75,6 +79,11 @@ class ElevationParams(BaseModel):
     gate_floor_m: float = Field(0.005, ge=0.0, le=10.0,
                                 description="added in quadrature to the gate's sigma: the terrain's variation "
                                             "within a cell, which points landing elsewhere in it see [m]")
+    centre_surface: bool = Field(True, description="a two-surface cell takes the surface over its centre (the "
+                                                   "side of the edge it lies on); False: always its top")
+    centre_margin_cells: float = Field(0.1, ge=0.0, le=1.0,
+                                       description="the top keeps a two-surface cell unless the lower surface's "
+                                                   "points are centred this much nearer to its centre [cells]")
     adapt_noise: bool = Field(True, description="scale each source's point variances up by its measured "
                                                 "normalised innovations (never below the model; see the "
                                                 "module doc for when it acts)")
@@ -209,12 +218,38 @@ class ElevationMap:
             np.maximum.at(zmax, f, zs)
             top = zs >= zmax[f] - np.maximum(prm.top_band_sigmas * np.sqrt(vs), prm.surface_tolerance_m)
             ct = cells[two]
-            W[two], m[two], s2[two] = _moments(f[top], ws[top], zs[top], ct, size)
-            nc[two] = np.bincount(f[top], minlength=size + 1)[ct]
+            band = top
+            if prm.centre_surface:
+                band = top ^ self._lower_at_centre(p[sel], f, top, ct, size)[f]
+            W[two], m[two], s2[two] = _moments(f[band], ws[band], zs[band], ct, size)
+            nc[two] = np.bincount(f[band], minlength=size + 1)[ct]
         var_z = np.maximum(1.0 / W, s2 / nc) if prm.empirical_variance else 1.0 / W
         if independent_per_cell is not None:
             var_z *= nc / np.minimum(nc, float(independent_per_cell))
         return cells, (m + z_ref).astype(np.float32), var_z.astype(np.float32), nc.astype(np.float32)
+
+    def _lower_at_centre(self, p: F32, f: NDArray[np.int64], top: NDArray[np.bool_], cells: NDArray[np.int64],
+                         size: int) -> NDArray[np.bool_]:
+        """Per flat cell (``size + 1``): True where the lower surface of a two-surface cell, not its top,
+        covers the cell's centre. The centre goes with the surface whose points' centroid is nearer to
+        it (for a straight edge across the cell, the side it lies on), the top winning ties within
+        ``centre_margin_cells``: the top of an edge that only spills into a cell (range noise along a
+        grazing ray puts points a cell short of the edge) is not taken as the cell's height."""
+        g = self.geom
+        nx, ny = g.shape
+        res = g.resolution_m
+        dx = p[:, 0] - (np.float32(g.origin_xy_m[0]) + (f // ny).astype(np.float32) * np.float32(res))
+        dy = p[:, 1] - (np.float32(g.origin_xy_m[1]) + (f % ny).astype(np.float32) * np.float32(res))
+        d2 = {}
+        for name, sel in (("top", top), ("low", ~top)):
+            k = np.bincount(f[sel], minlength=size + 1)[cells].astype(np.float64)
+            cx = np.bincount(f[sel], weights=dx[sel], minlength=size + 1)[cells] / np.maximum(k, 1)
+            cy = np.bincount(f[sel], weights=dy[sel], minlength=size + 1)[cells] / np.maximum(k, 1)
+            d2[name] = cx * cx + cy * cy
+        margin2 = (self.params.centre_margin_cells * res) ** 2
+        out = np.zeros(size + 1, bool)
+        out[cells] = d2["low"] + margin2 < d2["top"]
+        return out
 
     def _fuse(self, cells: NDArray[np.int64], z: F32, var_z: F32) -> tuple[int, int, float | None]:
         """The gate and update per cell; (resets, cells seen lower, median squared innovation or None)."""

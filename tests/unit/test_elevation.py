@@ -121,6 +121,25 @@ def test_a_cell_holds_the_top_surface_not_the_mean_of_an_edge() -> None:
     assert at(m, 0, 0)[1] == pytest.approx(1e-5)  # 10 points of 1e-4 in the top band
 
 
+def test_a_two_surface_cell_takes_the_surface_over_its_centre() -> None:
+    """The top of an edge that only reaches into the cell's far side (here its last 2 cm of 10) is not the
+    cell's height; the ground that covers its centre is. A post over the centre keeps the top."""
+    ground = [[x, y, 0.0] for x in (-0.04, -0.02, 0.0, 0.02) for y in (-0.03, 0.0, 0.03)]
+    spill = [[0.045, y, 0.15] for y in (-0.03, 0.0, 0.03)]
+    pts = np.array(ground + spill, np.float32)
+    m = ElevationMap(P)
+    m.integrate(pts, np.full(len(pts), 1e-4), 0.0)
+    assert at(m, 0, 0)[0] == pytest.approx(0.0, abs=1e-6)
+    always_top = ElevationMap(P.model_copy(update={"centre_surface": False}))
+    always_top.integrate(pts, np.full(len(pts), 1e-4), 0.0)
+    assert at(always_top, 0, 0)[0] == pytest.approx(0.15)
+    post = np.array([[x, y, 0.0] for x in (-0.04, 0.04) for y in (-0.04, 0.0, 0.04)]
+                    + [[0.005, 0.0, 0.3], [-0.005, 0.0, 0.3]], np.float32)
+    m = ElevationMap(P)
+    m.integrate(post, np.full(len(post), 1e-4), 0.0)
+    assert at(m, 0, 0)[0] == pytest.approx(0.3)
+
+
 def test_points_of_a_scan_are_reduced_by_inverse_variance() -> None:
     m = ElevationMap(P)
     m.integrate(np.array([[0, 0, 0.0], [0, 0, 0.03]], np.float32), np.array([1e-4, 2e-4]), 0.0)
