@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 
 from common.classes import COLORS_RGB, TerrainClass, by_class
 from services.sim.lidar import RADII
+from services.sim.photometric import Exposure, Look, draw_exposure, finish, shade
 from services.sim.raycast import F64, cast, rotate
 from services.sim.world import Scene
 
@@ -128,8 +129,12 @@ def _colors(scene: Scene, cls: NDArray[np.uint8], cell: NDArray[np.intp], faces:
 
 
 def render(scene: Scene, T_odom_camera: F64, model: CameraModel, rng: np.random.Generator,
-           brightness: float = 1.0, with_depth: bool = True) -> CameraFrame:
-    """Render the camera whose optical frame has the true pose ``T_odom_camera`` (4, 4)."""
+           brightness: float = 1.0, with_depth: bool = True, look: Look | None = None,
+           exposure: Exposure | None = None) -> CameraFrame:
+    """Render the camera whose optical frame has the true pose ``T_odom_camera`` (4, 4).
+
+    With a ``look`` the image is photometric (:mod:`services.sim.photometric`, ``exposure`` drawn from
+    ``rng`` when not given; ``brightness`` unused); without, flat class colours plus texture offsets."""
     T = np.asarray(T_odom_camera, np.float64)
     rays, norm = model.rays
     d = rotate(rays, T[:3, :3])
@@ -139,11 +144,19 @@ def render(scene: Scene, T_odom_camera: F64, model: CameraModel, rng: np.random.
                    np.uint8(TerrainClass.SKY)).astype(np.uint8)
     faces = np.flatnonzero(hits.face)
     face_z = T[2, 3] + hits.t[faces] * d[faces, 2]
-    rgb = _colors(scene, cls, hits.cell, faces, face_z, model, brightness, rng)
+    if look is not None:
+        exp = exposure if exposure is not None else draw_exposure(rng)
+        pos = (T[:3, 3].astype(np.float32) + hits.t[:, None] * d).astype(np.float32)
+        ground_z = scene.ground.ravel()[np.maximum(hits.cell, 0)]
+        radiance = shade(look, scene.lighting(look), cls, hits.cell, hits.face, pos, d.astype(np.float32),
+                         hits.t, model.focal_px, scene.albedo, ground_z, scene.person)
+        rgb = finish(model.to_image(radiance), exp, rng)  # type: ignore[arg-type]
+    else:
+        rgb = model.to_image(_colors(scene, cls, hits.cell, faces, face_z, model, brightness, rng))  # type: ignore[assignment]
     depth = np.full(len(cls), np.nan, np.float32)
     if with_depth:
         z = hits.t / norm
         z += model.sigma_z(z) * rng.standard_normal(len(z), dtype=np.float32)
         keep = (z >= model.min_depth_m) & (z <= model.max_depth_m)  # NaN -> False
         depth[keep] = z[keep]
-    return CameraFrame(model.to_image(rgb), model.to_image(depth), model.to_image(cls))  # type: ignore[arg-type]
+    return CameraFrame(rgb, model.to_image(depth), model.to_image(cls))  # type: ignore[arg-type]

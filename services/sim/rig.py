@@ -20,13 +20,14 @@ from common.messages import Image, Odometry, PointCloud, StereoPair
 from services.sim.camera import CameraFrame, CameraModel, render
 from services.sim.lidar import Vlp16, lidar_scan
 from services.sim.odometry import Drift
+from services.sim.photometric import Look, draw_exposure, draw_look
 from services.sim.route import Vehicle
 from services.sim.settings import MOUNT_YAW_DEG, CameraParams, SimParams
 from services.sim.world import World, make_world
 
 F64 = NDArray[np.float64]
 #: Stream ids in the noise seeds.
-_LIDAR, _CAMERA, _RIGHT = 1, 10, 20
+_LIDAR, _CAMERA, _RIGHT, _EXPOSURE, _LOOK = 1, 10, 20, 30, 11
 
 
 @dataclass(frozen=True)
@@ -81,6 +82,9 @@ class Rig:
         self.camera = camera_model(params.camera)
         self.cameras: list[str] = list(params.camera.names)
         self.T_base_camera: dict[str, F64] = {n: camera_mount(n, params.camera) for n in self.cameras}
+        #: the run's appearance (photometric style): materials, textures, sun and sky, from the seed
+        self.look: Look | None = (draw_look(np.random.default_rng([params.seed, _LOOK]))
+                                  if params.camera.style == "photometric" else None)
         phase = np.random.default_rng([params.seed, 3]).uniform(0.0, 2 * math.pi, 2)
         self._light_phase = (float(phase[0]), float(phase[1]))
 
@@ -126,7 +130,11 @@ class Rig:
         stream = (_RIGHT if right else _CAMERA) + index
         if right:
             T = T @ translation(self.params.camera.baseline_m, 0.0, 0.0)
-        return render(self.scene, T, self.camera, self._rng(stream, c), self.brightness(c.t_s), with_depth)
+        # both eyes of a pair share the frame's exposure; each has its own sensor noise
+        exposure = (draw_exposure(self._rng(_EXPOSURE + index, c), self.params.speed_mps)
+                    if self.look is not None else None)
+        return render(self.scene, T, self.camera, self._rng(stream, c), self.brightness(c.t_s), with_depth,
+                      self.look, exposure)
 
     def image(self, camera: str, c: Capture) -> Image:
         f = self.frame(camera, c)

@@ -56,7 +56,11 @@ class CameraParams(BaseModel):
     min_depth_m: float = Field(0.3, ge=0.0)
     max_depth_m: float = Field(10.0, gt=0.0)
     stereo: bool = Field(False, description="also publish rectified left/right pairs")
-    texture_levels: int = Field(8, ge=0, le=40, description="largest per-class texture offset [grey levels]")
+    style: Literal["photometric", "flat"] = Field(
+        "flat", description="photometric: materials, photographic textures, sun, shadows, sky, exposure and "
+                                   "sensor effects drawn per run and per frame (services/sim/photometric.py); flat: "
+                                   "the label colour of each class plus small texture offsets")
+    texture_levels: int = Field(8, ge=0, le=40, description="flat style: largest per-class texture offset [grey levels]")
     pixel_noise_levels: int = Field(2, ge=0, le=20, description="per-pixel sensor noise, uniform +- [levels]")
     brightness_amplitude: float = Field(0.04, ge=0.0, le=0.5, description="global lighting variation, +- share")
     brightness_period_s: float = Field(40.0, gt=0.0)

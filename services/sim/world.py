@@ -20,6 +20,7 @@ from common.geometry import GridGeometry
 from services.sim import course as C
 from services.sim.courses import CourseName, blocks
 from services.sim.courses.blocks_terrain import build_blocks_terrain
+from services.sim.photometric import Lighting, Look
 from services.sim.raycast import Field
 from services.sim.route import Lap
 from services.sim.terrain import Terrain, build_terrain
@@ -126,9 +127,24 @@ class Scene:
         self.field = Field.padded(t.height_m, t.class_id, t.geometry, int(C.LAWN_CLASS))
         self.albedo = np.zeros(self.field.height.shape, np.int8)
         self.albedo[1:-1, 1:-1] = t.albedo
+        self.ground = self.field.height.copy()  # the padded terrain without the person
+        self.person: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)  # x, y, radius, top [m]
         self._stamped: tuple[slice, slice] | None = None
         self.t: float | None = None
+        self._lighting: dict[int, tuple[Look, Lighting]] = {}
         self.set_time(0.0)
+
+    def lighting(self, look: Look) -> Lighting:
+        """The normals and shadow map of the terrain under ``look``'s sun (kept for the latest few looks)."""
+        hit = self._lighting.get(id(look))
+        if hit is not None and hit[0] is look:
+            return hit[1]
+        if len(self._lighting) >= 4:
+            self._lighting.pop(next(iter(self._lighting)))
+        normals = next(iter(self._lighting.values()))[1].normals if self._lighting else None
+        light = Lighting(self.ground, self.field.geometry.resolution_m, look, normals)
+        self._lighting[id(look)] = (look, light)
+        return light
 
     def set_time(self, t: float) -> None:
         """Put the person where it is at ``t`` [s]."""
@@ -145,6 +161,8 @@ class Scene:
         self.field.height[pad][mask] = top
         self.field.classes[pad][mask] = np.uint8(TerrainClass.PERSON)
         self._stamped = win
+        px, py = self.world.person_xy(t)
+        self.person = (px, py, self.world.walker.radius_m, top)
         self.t = t
 
 

@@ -1,9 +1,14 @@
-"""``python -m tools.datasets.sim --n N -o DIR [--seed S]``: a semantic-segmentation data set rendered
-from the simulated course, split train/val/test 70/15/15 (as the paper).
+"""``python -m tools.datasets.sim --n N -o DIR [--seed S] [--course lanes|blocks|both] [--style ...]``
+(also ``tta sim dataset``): a semantic-segmentation data set rendered from the simulated courses, split
+train/val/test 70/15/15 (as the paper).
 
 Sample ``i`` is a camera image from a random pose near the route (a random point of the lap, up to 0.8 m
 to either side, heading within +-30 deg of the route's, one of the vehicle's cameras at random) at a
-random time (so the person and the lighting vary); its pose depends only on ``(seed, i)``. Layout::
+random time (so the person and the lighting vary); with ``--course both`` (the default) even samples come
+from the first course and odd ones from the second. In the photometric style (the default) every sample
+has its own run appearance (materials, textures, sun, sky: ``photometric.draw_look``) and frame exposure
+(domain randomisation), and one sample in ``PERSON_VIEW_SHARE`` looks at the walking person from 2-8 m.
+Everything about sample ``i`` depends only on ``(seed, i)``. Layout::
 
     DIR/manifest.json                     seed, counts, ids per split, class pixel shares, colours
     DIR/{train,val,test}/images/NNNNNN.png   RGB
@@ -21,7 +26,7 @@ import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import cv2
 import numpy as np
@@ -34,7 +39,8 @@ from services.runtime import setup_logging
 from services.sim.camera import CameraFrame, render
 from services.sim.rig import Rig
 from services.sim.route import ride_pose
-from services.sim.settings import SimParams
+from services.sim.photometric import draw_exposure, draw_look
+from services.sim.settings import MOUNT_YAW_DEG, SimParams
 
 log = logging.getLogger(__name__)
 
@@ -61,16 +67,47 @@ def split_of(n: int, seed: int) -> list[str]:
     return out
 
 
-def sample(rig: Rig, seed: int, i: int) -> CameraFrame:
-    """Render sample ``i``: a pose and time drawn from ``[seed, 7, i]``."""
+#: Share of the photometric samples that look at the walking person (2-8 m away).
+PERSON_VIEW_SHARE = 0.2
+
+
+def sample(rig: Rig, seed: int, i: int, randomise: bool = True) -> CameraFrame:
+    """Render sample ``i``: a pose and time drawn from ``[seed, 7, i]``; in the photometric style, with
+    ``randomise``, its own look and exposure (``[seed, 9, i]``) and sometimes a view of the person."""
     rng = np.random.default_rng([seed, 7, i])
     s, off, dyaw, t = (rng.uniform(0.0, rig.vehicle.lap.length_m), rng.uniform(-MAX_OFFSET_M, MAX_OFFSET_M),
                        rng.uniform(-MAX_YAW_RAD, MAX_YAW_RAD), rng.uniform(0.0, MAX_TIME_S))
     camera = str(rng.choice(rig.params.camera.names))
+    look, exposure = rig.look, None
+    if look is not None and randomise:
+        r2 = np.random.default_rng([seed, 9, i])
+        look, exposure = draw_look(r2), draw_exposure(r2, float(r2.uniform(0.0, 1.0)))
+        if r2.random() < PERSON_VIEW_SHARE:
+            s, off, dyaw, camera = _person_view(rig, t, r2)
     x, y, yaw = rig.vehicle.lap.planar(s)
     base = ride_pose(rig.vehicle.ride, rig.vehicle.geom, x - off * math.sin(yaw), y + off * math.cos(yaw), yaw + dyaw)
     rig.scene.set_time(t)
-    return render(rig.scene, base @ rig.T_base_camera[camera], rig.camera, rng, rig.brightness(t), with_depth=False)
+    return render(rig.scene, base @ rig.T_base_camera[camera], rig.camera, rng, rig.brightness(t), with_depth=False,
+                  look=look, exposure=exposure)
+
+
+def _person_view(rig: Rig, t: float, rng: np.random.Generator) -> tuple[float, float, float, str]:
+    """A point of the lap 2-8 m from the person at ``t`` (the nearest when none is), and the heading
+    offset that turns a random camera towards the person: (s, lateral offset, yaw offset, camera)."""
+    px, py = rig.world.person_xy(t)
+    lap = rig.vehicle.lap
+    cand = np.linspace(0.0, lap.length_m, 400, endpoint=False)
+    xy = np.array([lap.planar(float(c))[:2] for c in cand])
+    dist = np.hypot(xy[:, 0] - px, xy[:, 1] - py)
+    ok = np.flatnonzero((dist >= 2.0) & (dist <= 8.0))
+    k = int(rng.choice(ok)) if len(ok) else int(np.argmin(np.abs(dist - 5.0)))
+    s = float(cand[k])
+    x, y, yaw = lap.planar(s)
+    camera = str(rng.choice(rig.params.camera.names))
+    bearing = math.atan2(py - y, px - x)
+    want = bearing - math.radians(MOUNT_YAW_DEG[camera]) + rng.uniform(-0.3, 0.3)
+    dyaw = (want - yaw + math.pi) % (2 * math.pi) - math.pi
+    return s, 0.0, dyaw, camera
 
 
 def _write_png(path: Path, rgb: NDArray[np.uint8]) -> None:
@@ -78,12 +115,16 @@ def _write_png(path: Path, rgb: NDArray[np.uint8]) -> None:
         raise ConfigError(f"cannot write {path}")
 
 
-def write_dataset(out: Path, n: int, seed: int = 0, params: SimParams | None = None) -> dict[str, Any]:
-    """Render ``n`` samples into ``out`` (created); returns the manifest (also written as manifest.json)."""
+def write_dataset(out: Path, n: int, seed: int = 0, params: SimParams | None = None,
+                  course: Literal["lanes", "blocks", "both"] = "both") -> dict[str, Any]:
+    """Render ``n`` samples into ``out`` (created); returns the manifest (also written as manifest.json).
+    ``params`` (default: the simulator's, with ``seed``) sets the camera and its style; with ``course``
+    "both" even samples come from the first course and odd ones from the second."""
     if n < 1:
         raise ConfigError(f"--n must be at least 1, got {n}")
     params = params if params is not None else SimParams(seed=seed)
-    rig = Rig(params)
+    names = ("lanes", "blocks") if course == "both" else (course,)
+    rigs = [Rig(params.model_copy(update={"course": c})) for c in names]
     splits = split_of(n, seed)
     for name, _ in SPLITS:
         for kind in ("images", "labels"):
@@ -91,13 +132,14 @@ def write_dataset(out: Path, n: int, seed: int = 0, params: SimParams | None = N
     pixels = np.zeros(N_CLASSES, np.int64)
     ids: dict[str, list[int]] = {name: [] for name, _ in SPLITS}
     for i in range(n):
-        frame = sample(rig, seed, i)
+        frame = sample(rigs[i % len(rigs)], seed, i)
         _write_png(out / splits[i] / "images" / f"{i:06d}.png", frame.rgb)
         _write_png(out / splits[i] / "labels" / f"{i:06d}.png", colorize(frame.class_ids))
         pixels += np.bincount(frame.class_ids.ravel(), minlength=N_CLASSES)[:N_CLASSES]
         ids[splits[i]].append(i)
     manifest = {
-        "generator": "tools.datasets.sim", "seed": seed, "n": n,
+        "generator": "tools.datasets.sim", "seed": seed, "n": n, "courses": list(names),
+        "style": params.camera.style,
         "counts": {k: len(v) for k, v in ids.items()}, "ids": ids,
         "image_size": [params.camera.width_px, params.camera.height_px],
         "classes": list(NAMES), "colors_rgb": [list(c) for c in COLORS_RGB],
@@ -115,11 +157,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--n", type=int, required=True, help="number of samples")
     parser.add_argument("-o", "--out", type=Path, required=True, help="output folder")
     parser.add_argument("--seed", type=int, default=0, help="seed of the world and of the poses (default 0)")
+    parser.add_argument("--course", default="both", choices=("lanes", "blocks", "both"),
+                        help="the simulator's course(s) (default both, alternating)")
+    parser.add_argument("--style", default="photometric", choices=("photometric", "flat"),
+                        help="camera rendering (default photometric, randomised per sample)")
     parser.add_argument("--log-level", default="info", choices=("debug", "info", "warning", "error"))
     args = parser.parse_args(argv)
     setup_logging(args.log_level)
     try:
-        manifest = write_dataset(args.out, args.n, args.seed)
+        params = SimParams(seed=args.seed, camera={"style": args.style})
+        manifest = write_dataset(args.out, args.n, args.seed, params, args.course)
     except (ConfigError, OSError, ValidationError) as e:
         log.error("dataset: %s", e)
         return 2

@@ -1,4 +1,9 @@
-"""``tta train-segmenter``: train one network on images + Table-1 colour-coded labels, export to ONNX.
+"""``tta train-segmenter``: train one network on a labelled data set, export to ONNX.
+
+The data set is ``--data DIR`` (images + Table-1 colour-coded labels, as ``tta sim dataset`` writes) or
+``--dataset KIND DIR`` with KIND one of ``table1``, ``rugd``, ``rellis3d`` (the public off-road sets in
+their published layouts, their classes mapped to ours: :mod:`tools.segmentation.datasets`). Validation
+uses the data set's own val split. RUGD and RELLIS-3D frames are resized to ``--export-size`` at load.
 
 Needs the ``train`` extra (torch, onnx); imported only by this command, never by the service.
 
@@ -25,13 +30,17 @@ from numpy.typing import NDArray
 from torch import nn
 
 from common.classes import N_CLASSES, NAMES, UNKNOWN
+from common.errors import ConfigError
 from services.runtime import setup_logging
-from tools.segmentation import data
+from tools.segmentation import data, datasets
 from tools.segmentation.export import export_onnx, quantize_int8
 from tools.segmentation.metrics import confusion, scores
 from tools.segmentation.nets import ARCHS, build
 
 log = logging.getLogger(__name__)
+
+#: How ``--dataset``'s first value appears in the usage line.
+DATASET_KINDS = "rugd|rellis3d|table1"
 
 
 def pixel_share(labels: list[NDArray[np.uint8]]) -> NDArray[np.float64]:
@@ -80,9 +89,19 @@ def evaluate(model: nn.Module, images: list[NDArray[np.uint8]], labels: list[NDA
     return {"pixel_accuracy": s.pixel_accuracy, "mean_iou": s.mean_iou}
 
 
-def train(model: nn.Module, a: argparse.Namespace) -> dict[str, Any]:
-    images, labels = data.load(a.data, "train", a.limit)
-    val_images, val_labels = data.load(a.data, "val", a.val_limit) if (a.data / "val").is_dir() else ([], [])
+def load_size(layout: datasets.Layout, a: argparse.Namespace) -> tuple[int, int] | None:
+    """Camera-resolution video frames are trained at the size the network runs at; other sets as stored."""
+    return a.export_size if layout.video else None
+
+
+def train(model: nn.Module, a: argparse.Namespace, layout: datasets.Layout) -> dict[str, Any]:
+    images, labels = datasets.load(layout, "train", a.limit, load_size(layout, a))
+    val_images: list[NDArray[np.uint8]] = []
+    val_labels: list[NDArray[np.uint8]] = []
+    if layout.has("val"):
+        val_images, val_labels = datasets.load(layout, "val", a.val_limit, load_size(layout, a))
+    else:
+        log.warning("%s: no val split, training without validation", layout.root)
     weights = torch.from_numpy(class_weights(labels))
     focus = rare_classes(labels, a.rare_share) if a.focus_p > 0 else ()
     log.info("crops focus on %s with p = %.2f", [NAMES[c] for c in focus], a.focus_p)
@@ -122,15 +141,21 @@ def size_arg(text: str) -> tuple[int, int]:
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="tta train-segmenter", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--data", type=Path, required=True, help="data set root (tta sim dataset output or images/labels)")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--data", type=Path, metavar="DIR",
+                     help="table1 data set root (tta sim dataset output or images/ + Table-1 colour labels/)")
+    src.add_argument("--dataset", nargs=2, metavar=(DATASET_KINDS, "DIR"),
+                     help="a data set in its published layout: table1, rugd (RUGD) or rellis3d (RELLIS-3D)")
     p.add_argument("--arch", choices=sorted(ARCHS), required=True)
     p.add_argument("-o", "--out", type=Path, required=True, help="ONNX file to write")
     p.add_argument("--epochs", type=int, default=3)
     p.add_argument("--size", type=size_arg, default=(120, 160), help="training crop HxW (default 120x160)")
-    p.add_argument("--export-size", type=size_arg, default=(240, 320), help="export/calibration HxW")
+    p.add_argument("--export-size", type=size_arg, default=(240, 320),
+                   help="export/calibration HxW; rugd, rellis3d: frames are resized to it at load")
     p.add_argument("--batch", type=int, default=8)
     p.add_argument("--lr", type=float, default=5e-3, help="peak learning rate (one-cycle AdamW)")
-    p.add_argument("--limit", type=int, help="use at most this many training images")
+    p.add_argument("--limit", type=int, help="use at most this many training images (rugd, rellis3d: spread over "
+                   "the split's video frames)")
     p.add_argument("--val-limit", type=int, default=40, help="validation images scored after each epoch")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2, help="torch threads")
@@ -143,15 +168,38 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """Parsed options with ``kind`` and ``root`` set from ``--data DIR`` or ``--dataset KIND DIR``.
+
+    An unknown KIND exits like any other usage error (status 2).
+    """
+    p = parser()
+    a = p.parse_args(argv)
+    a.kind, a.root = ("table1", a.data) if a.dataset is None else (a.dataset[0], Path(a.dataset[1]))
+    if a.kind not in datasets.KINDS:
+        p.error(f"argument --dataset: unknown kind {a.kind!r} (choose from {', '.join(datasets.KINDS)})")
+    return a
+
+
 def main(argv: list[str] | None = None) -> int:
-    a = parser().parse_args(argv)
+    a = parse_args(argv)
+    try:
+        return run(a)
+    except ConfigError as e:
+        log.error("%s", e)
+        return 2
+
+
+def run(a: argparse.Namespace) -> int:
     torch.manual_seed(a.seed)
     torch.set_num_threads(a.threads)
+    layout = datasets.open_layout(a.kind, a.root)
     model = build(a.arch, N_CLASSES)
-    report = train(model, a)
+    report = train(model, a, layout)
     meta = {"tta.classes": ",".join(NAMES), "tta.arch": a.arch, "tta.mean": json.dumps(data.MEAN),
             "tta.std": json.dumps(data.STD),
-            "tta.train": json.dumps({"data": str(a.data), "epochs": a.epochs, "size": a.size, "seed": a.seed,
+            "tta.train": json.dumps({"data": str(a.root), "dataset": a.kind, "epochs": a.epochs, "size": a.size,
+                                     "seed": a.seed,
                                      "train_images": report["train_images"], "train_s": round(report["train_s"]),
                                      "final": report["history"][-1] if report["history"] else {}})}
     a.out.parent.mkdir(parents=True, exist_ok=True)
@@ -159,7 +207,7 @@ def main(argv: list[str] | None = None) -> int:
         fp32 = a.fp32_out if (a.int8 and a.fp32_out) else (Path(tmp) / "fp32.onnx" if a.int8 else a.out)
         export_onnx(model.eval(), fp32, a.export_size, meta)
         if a.int8:
-            calib, _ = data.load(a.data, "train", a.calibration_images)
+            calib, _ = datasets.load(layout, "train", a.calibration_images, load_size(layout, a))
             quantize_int8(fp32, a.out, calib, a.export_size, meta)
     log.info("wrote %s (%.2f MB) after %.0f s of training", a.out, a.out.stat().st_size / 1e6, report["train_s"])
     return 0
