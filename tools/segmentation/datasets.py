@@ -40,6 +40,8 @@ SPLITS: Final = ("train", "val", "test")
 
 Pair = tuple[Path, Path]
 LabelReader = Callable[[Path], NDArray[np.uint8]]
+#: Sorted 24-bit colour codes (R << 16 | G << 8 | B) and our class id of each.
+ColourLut = tuple[NDArray[np.int32], NDArray[np.uint8]]
 
 RUGD_FRAMES: Final = "RUGD_frames-with-annotations"
 RUGD_ANNOTATIONS: Final = "RUGD_annotations"
@@ -182,7 +184,7 @@ def _take(ps: list[Pair], limit: int | None, spread: bool) -> list[Pair]:
         return ps
     if not spread:
         return ps[:limit]
-    return [ps[int(i)] for i in np.linspace(0, len(ps) - 1, max(limit, 1)).round()]
+    return [ps[int(i)] for i in np.linspace(0, len(ps) - 1, max(limit, 0)).round()]
 
 
 def _resize(a: NDArray[np.uint8], size: tuple[int, int], interpolation: int) -> NDArray[np.uint8]:
@@ -249,8 +251,8 @@ def read_rugd_colormap(path: Path) -> dict[tuple[int, int, int], str]:
     return colours
 
 
-def rugd_lut(colours: Mapping[tuple[int, int, int], str]) -> tuple[NDArray[np.int32], NDArray[np.uint8]]:
-    """Sorted 24-bit colour codes and our class id of each; raises ConfigError for a name with no mapping."""
+def rugd_lut(colours: Mapping[tuple[int, int, int], str]) -> ColourLut:
+    """The colour -> our class table of a colormap; raises ConfigError for a name with no mapping."""
     unknown = sorted(set(colours.values()) - set(RUGD_TO_OURS))
     if unknown:
         raise ConfigError(f"RUGD colormap: no mapping to our classes for {unknown}; known: {sorted(RUGD_TO_OURS)}")
@@ -258,7 +260,7 @@ def rugd_lut(colours: Mapping[tuple[int, int, int], str]) -> tuple[NDArray[np.in
     return np.array([c for c, _ in items], np.int32), np.array([i for _, i in items], np.uint8)
 
 
-def rugd_labels(path: Path, lut: tuple[NDArray[np.int32], NDArray[np.uint8]]) -> NDArray[np.uint8]:
+def rugd_labels(path: Path, lut: ColourLut) -> NDArray[np.uint8]:
     """A RUGD colour-coded annotation -> (H, W) our class ids; colours not in the colormap give 255."""
     rgb = data.read_rgb(path)
     code = (rgb[..., 0].astype(np.int32) << 16) | (rgb[..., 1].astype(np.int32) << 8) | rgb[..., 2]
