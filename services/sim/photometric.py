@@ -133,7 +133,7 @@ def draw_look(rng: np.random.Generator) -> Look:
             base = np.asarray(fams[int(rng.integers(len(fams)))], np.float32)
             if cls in (T.VEGETATION, T.LOW_GRASS):
                 base = base + season * np.array([35.0, 5.0, -5.0], np.float32)
-            base = base * rng.uniform(0.85, 1.15) + rng.normal(0.0, 6.0, 3)
+            base = (base * rng.uniform(0.85, 1.15) + rng.normal(0.0, 6.0, 3)).astype(np.float32)
             albedo[int(cls), v] = srgb_to_linear(np.clip(base, 5, 250))
     skin = np.stack([srgb_to_linear(np.clip(np.asarray(SKIN[int(rng.integers(len(SKIN)))], np.float32)
                                             + rng.normal(0, 8, 3), 5, 250)) for _ in range(VARIANTS)])
@@ -146,7 +146,8 @@ def draw_look(rng: np.random.Generator) -> Look:
     sun_dir = np.array([math.cos(elev) * math.cos(az), math.cos(elev) * math.sin(az), math.sin(elev)], np.float32)
     overcast = float(rng.uniform(0.0, 1.0)) ** 2
     warm = float(rng.uniform(-1.0, 1.0))  # sun colour: bluish noon to warm evening
-    sun_rgb = np.array([1.0 + 0.12 * warm, 1.0, 1.0 - 0.15 * warm], np.float32) * np.float32(3.0 * (1.0 - 0.85 * overcast))
+    strength = np.float32(3.0 * (1.0 - 0.85 * overcast))
+    sun_rgb = np.array([1.0 + 0.12 * warm, 1.0, 1.0 - 0.15 * warm], np.float32) * strength
     sky_tint = np.array([0.55, 0.7, 1.0], np.float32) * (1 - overcast) + np.float32(0.8) * overcast
     ambient = sky_tint * np.float32(0.55 + 0.5 * overcast)
     zenith = srgb_to_linear(np.clip(np.array([70, 120, 200]) * (1 - overcast) + 175 * overcast
@@ -376,7 +377,7 @@ def finish(radiance: F32, exposure: Exposure, rng: np.random.Generator) -> NDArr
         dx, dy = math.cos(exposure.blur_angle_rad), math.sin(exposure.blur_angle_rad)
         for s in np.linspace(-exposure.blur_px, exposure.blur_px, 2 * length):
             k[int(round(c + s * dy)), int(round(c + s * dx))] = 1.0
-        img = cv2.filter2D(img, -1, k / k.sum(), borderType=cv2.BORDER_REFLECT)
+        img = np.asarray(cv2.filter2D(img, -1, k / k.sum(), borderType=cv2.BORDER_REFLECT), np.float32)
     h, w = img.shape[:2]
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
     r2 = ((xx - w / 2) ** 2 + (yy - h / 2) ** 2) / ((w / 2) ** 2 + (h / 2) ** 2)

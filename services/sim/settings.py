@@ -60,7 +60,8 @@ class CameraParams(BaseModel):
         "flat", description="photometric: materials, photographic textures, sun, shadows, sky, exposure and "
                                    "sensor effects drawn per run and per frame (services/sim/photometric.py); flat: "
                                    "the label colour of each class plus small texture offsets")
-    texture_levels: int = Field(8, ge=0, le=40, description="flat style: largest per-class texture offset [grey levels]")
+    texture_levels: int = Field(8, ge=0, le=40,
+                                description="flat style: largest per-class texture offset [grey levels]")
     pixel_noise_levels: int = Field(2, ge=0, le=20, description="per-pixel sensor noise, uniform +- [levels]")
     brightness_amplitude: float = Field(0.04, ge=0.0, le=0.5, description="global lighting variation, +- share")
     brightness_period_s: float = Field(40.0, gt=0.0)

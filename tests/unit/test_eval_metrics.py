@@ -38,3 +38,23 @@ def test_eval_refuses_a_mast_height_the_simulator_does_not_model(height: str,
     with pytest.raises(SystemExit) as e:
         main(["--sensor-height", height])
     assert e.value.code == 2 and "0.5-1.5 m" in capsys.readouterr().err
+
+
+def test_agreement_by_class_scores_the_fused_map_and_its_geometry_alone() -> None:
+    """Mud that the geometry calls traversable: the fused score (appearance) gets it right, the geometric
+    score alone does not; on asphalt both do."""
+    from common.classes import TerrainClass
+
+    g = GridGeometry.centered((0.0, 0.0), (2.0, 2.0), 0.1)
+    flat = np.zeros(g.shape, np.float32)
+    cls = np.full(g.shape, TerrainClass.ASPHALT_ROAD, np.uint8)
+    cls[:, :10] = TerrainClass.MUD
+    t_true = np.where(cls == TerrainClass.MUD, 0.2, 0.9).astype(np.float32)
+    feats = compute_features(flat, 0.1)
+    truth = Truth(flat, cls, feats, t_true)
+    layers = {L.ELEVATION: flat, **feats, L.T_FUSED: t_true.copy(), L.T_GEOMETRIC: np.full(g.shape, 0.95, np.float32)}
+    acc = Accuracy()
+    acc.add(g, layers, truth, (0.0, 0.0), ())
+    by = acc.summary()["agreement_by_class"]
+    assert by["mud"] == {"cells": 200, "fused": 1.0, "geometric": 0.0}  # type: ignore[index]
+    assert by["asphalt_road"] == {"cells": 200, "fused": 1.0, "geometric": 1.0}  # type: ignore[index]

@@ -37,9 +37,9 @@ from common.classes import COLORS_RGB, N_CLASSES, NAMES, colorize
 from common.errors import ConfigError
 from services.runtime import setup_logging
 from services.sim.camera import CameraFrame, render
+from services.sim.photometric import draw_exposure, draw_look
 from services.sim.rig import Rig
 from services.sim.route import ride_pose
-from services.sim.photometric import draw_exposure, draw_look
 from services.sim.settings import MOUNT_YAW_DEG, SimParams
 
 log = logging.getLogger(__name__)

@@ -76,16 +76,19 @@ def drive(seed: int = 0, start_s_m: float = 21.0, duration_s: float = 28.0, ster
           snapshot_every_s: float = 1.0, keep_points: bool = False, tunables: Tunables | None = None,
           params: MapperParams | None = None, segmenter: SegmenterParams | None = None,
           course: Course = "lanes", sensor_height_m: float | None = None, speed_mps: float | None = None,
-          stereo_pairs: bool = False) -> Run:
+          stereo_pairs: bool = False, camera_style: str | None = None) -> Run:
     """Drive ``duration_s`` [s] from ``start_s_m`` [m along the lap] with exact odometry; integrate every
     LiDAR scan (and, with ``stereo_depth``, every camera depth image), segment every camera image with
     the slots of ``segmenter`` (default: the segmenter service's), and score the fused map every
     ``snapshot_every_s``, on the simulator's ``course`` with the LiDAR mast at ``sensor_height_m``, driving
     at ``speed_mps`` (0: standing still; None: the simulator's default). With ``stereo_pairs`` the cameras'
     range comes from their rectified pairs through the mapper's own matcher instead of depth images.
+    ``camera_style``: "photometric" or "flat" images (None: the simulator's default).
     Every snapshot is scored for the map and, on the same cells, for the plain per-cell mean of every
     point integrated (``Run.reference``)."""
-    extra = {} if speed_mps is None else {"speed_mps": speed_mps}
+    extra: dict[str, object] = {} if speed_mps is None else {"speed_mps": speed_mps}
+    if camera_style is not None:
+        extra["camera"] = {"style": camera_style}
     sim = SimParams(seed=seed, start_s_m=start_s_m, course=course, sensor_height_m=sensor_height_m,
                     odom=OdomParams(drift_xy_m_per_sqrt_m=0.0, drift_yaw_deg_per_sqrt_m=0.0), **extra)
     rig = Rig(sim)
@@ -147,13 +150,16 @@ def _score(fused: GridMap, rig: Rig, t: Tunables, p: MapperParams, t_s: float, r
 
 def evaluate(seed: int = 0, duration_s: float = 28.0, start_s_m: float = 21.0,
              segmenter: SegmenterParams | None = None, course: Course = "lanes",
-             static_s: float = 0.0, pairs: bool = False, sensor_height_m: float | None = None) -> dict[str, object]:
+             static_s: float = 0.0, pairs: bool = False, sensor_height_m: float | None = None,
+             camera_style: str | None = None) -> dict[str, object]:
     """LiDAR-only and LiDAR + stereo depth runs over the same drive (and, with ``pairs``, LiDAR + the
     cameras' rectified pairs through the mapper's matcher), and (``static_s`` > 0) the same standing still
     at its start for ``static_s``; their summaries side by side, each with its plain-mean reference.
-    ``sensor_height_m``: the LiDAR mast's height (None: the simulator's 0.8 m)."""
+    ``sensor_height_m``: the LiDAR mast's height (None: the simulator's 0.8 m); ``camera_style`` as in
+    :func:`drive`."""
     out: dict[str, object] = {"seed": seed, "duration_s": duration_s, "start_s_m": start_s_m, "course": course,
-                              "static_duration_s": static_s, "sensor_height_m": sensor_height_m}
+                              "static_duration_s": static_s, "sensor_height_m": sensor_height_m,
+                              "camera_style": camera_style}
     runs: list[tuple[str, bool, bool, float, float | None]] = [("lidar", False, False, duration_s, None),
                                                                ("lidar_stereo", True, False, duration_s, None)]
     if pairs:
@@ -165,6 +171,7 @@ def evaluate(seed: int = 0, duration_s: float = 28.0, start_s_m: float = 21.0,
     for name, stereo, from_pairs, seconds, speed in runs:
         t0 = time.perf_counter()
         out[name] = drive(seed, start_s_m, seconds, stereo_depth=stereo, segmenter=segmenter, course=course,
-                          speed_mps=speed, stereo_pairs=from_pairs, sensor_height_m=sensor_height_m).summary()
+                          speed_mps=speed, stereo_pairs=from_pairs, sensor_height_m=sensor_height_m,
+                          camera_style=camera_style).summary()
         out[name + "_wall_s"] = round(time.perf_counter() - t0, 1)
     return out

@@ -10,6 +10,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from common import layers as L
+from common.classes import N_CLASSES, NAMES
 from common.geometry import GridGeometry
 from common.kernels.features import step_m
 from services.sim.course import Patch
@@ -38,6 +39,10 @@ class Accuracy:
     agree: int = 0
     compared: int = 0
     overconfident: int = 0
+    #: per true class: cells compared, and how many the fused / the geometric score put on the truth's side
+    class_cells: NDArray[np.int64] = field(default_factory=lambda: np.zeros(N_CLASSES, np.int64))
+    class_agree_fused: NDArray[np.int64] = field(default_factory=lambda: np.zeros(N_CLASSES, np.int64))
+    class_agree_geometric: NDArray[np.int64] = field(default_factory=lambda: np.zeros(N_CLASSES, np.int64))
     patches: dict[str, list[dict[str, float]]] = field(default_factory=lambda: defaultdict(list))
 
     def add(self, geom: GridGeometry, layers: dict[str, NDArray[np.float32]], truth: Truth,
@@ -66,6 +71,19 @@ class Accuracy:
             mapped_ok, true_ok = layers[L.T_FUSED][both] > 0.5, truth.t_fused[both] > 0.5
             self.agree += int((mapped_ok == true_ok).sum())
             self.overconfident += int((mapped_ok & ~true_ok).sum())
+            if L.T_GEOMETRIC in layers:
+                both &= np.isfinite(layers[L.T_GEOMETRIC])
+                cls = truth.class_id[both].astype(np.int64)
+                true_ok = truth.t_fused[both] > 0.5
+                keep = cls < N_CLASSES
+                cls, true_ok = cls[keep], true_ok[keep]
+                fused_ok = (layers[L.T_FUSED][both] > 0.5)[keep]
+                geom_ok = (layers[L.T_GEOMETRIC][both] > 0.5)[keep]
+                self.class_cells += np.bincount(cls, minlength=N_CLASSES)
+                self.class_agree_fused += np.bincount(cls, weights=fused_ok == true_ok,
+                                                      minlength=N_CLASSES).astype(np.int64)
+                self.class_agree_geometric += np.bincount(cls, weights=geom_ok == true_ok,
+                                                          minlength=N_CLASSES).astype(np.int64)
         for p in patches:
             self._patch(p, x, y, layers, truth)
 
@@ -98,6 +116,12 @@ class Accuracy:
             "traversability_agreement": self.agree / max(self.compared, 1) if self.compared else None,
             # cells the map calls traversable (t_fused > 0.5) where the truth does not, of those compared
             "overconfident": self.overconfident / max(self.compared, 1) if self.compared else None,
+            # per true class: agreement of the fused score and of the geometric score alone with the truth
+            "agreement_by_class": {NAMES[c]: {"cells": int(self.class_cells[c]),
+                                              "fused": round(float(self.class_agree_fused[c] / self.class_cells[c]), 4),
+                                              "geometric": round(float(self.class_agree_geometric[c]
+                                                                       / self.class_cells[c]), 4)}
+                                   for c in range(N_CLASSES) if self.class_cells[c]},
             "patches": {name: {k: round(float(np.median([s[k] for s in snaps])), 3) for k in snaps[0]}
                         for name, snaps in self.patches.items()},
         }

@@ -51,6 +51,27 @@ def table7(res: dict[str, Any]) -> str:
     for key in ("coverage", "traversability_agreement"):
         a, b = res["lidar"][key], res["lidar_stereo"][key]
         lines.append(f"{key:28s} {a if a is None else round(a, 3)!s:>8} | {b if b is None else round(b, 3)!s:>8}")
+    lines.append(agreement_by_class(res))
+    return "\n".join(lines)
+
+
+#: The classes whose appearance changes what the geometry says (docs/accuracy.md).
+APPEARANCE_CLASSES = ("mud", "vegetation", "person", "low_grass", "asphalt_road")
+
+
+def agreement_by_class(res: dict[str, Any]) -> str:
+    """Traversability agreement with the truth (t > 0.5 on the same side) on the cells of each true
+    class: the fused map and its geometric score alone, LiDAR only | LiDAR + stereo."""
+    lines = ["traversability agreement by true class: fused, geometric alone (LiDAR only | LiDAR + stereo)"]
+    a, b = res["lidar"].get("agreement_by_class", {}), res["lidar_stereo"].get("agreement_by_class", {})
+    for name in APPEARANCE_CLASSES:
+        x, y = a.get(name), b.get(name)
+        if x is None and y is None:
+            continue
+        cells = (x or y or {}).get("cells", 0)
+        fx, gx = (x["fused"], x["geometric"]) if x else (float("nan"), float("nan"))
+        fy, gy = (y["fused"], y["geometric"]) if y else (float("nan"), float("nan"))
+        lines.append(f"  {name:14s} {fx:6.3f} {gx:6.3f} | {fy:6.3f} {gy:6.3f}   ({cells} cells)")
     return "\n".join(lines)
 
 
@@ -94,6 +115,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--model", type=Path, metavar="ONNX",
                     help="one segmentation model for every slot (e.g. models/prototype.onnx, the nearest-colour "
                          "lookup); default: the segmenter's configured slots and density switch")
+    ap.add_argument("--camera", choices=["photometric", "flat"],
+                    help="the simulated cameras' images: photometric (what the shipped networks are trained on) "
+                         "or flat label colours (the nearest-colour prototype's exact case); default: the "
+                         "simulator's")
     a = ap.parse_args(argv)
     if a.sensor_height is not None and not 0.5 <= a.sensor_height <= 1.5:
         ap.error("--sensor-height must be within 0.5-1.5 m")
@@ -106,6 +131,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             res[name] = run_live(a.seed, a.duration, a.start, depth,
                                  {"TTA_SEGMENTER__MODEL_PATH": str(a.model.resolve())} if a.model else None)
     else:
-        res = evaluate(a.seed, a.duration, a.start, segmenter, a.course, a.static, a.pairs, a.sensor_height)
+        res = evaluate(a.seed, a.duration, a.start, segmenter, a.course, a.static, a.pairs, a.sensor_height,
+                       a.camera)
     sys.stdout.write(table7(res) + "\n\n" + table8(res, a.seed) + "\n" + json.dumps(res) + "\n")
     return 0

@@ -5,6 +5,9 @@ Tables 3-6 layout: per-class IoU, mean IoU, pixel accuracy) and one JSON line.
 
 ``--perturb`` scores the same split after a seeded photometric perturbation (colour jitter, blur, noise
 as in training; no geometric change), a robustness check the nearest-colour baseline is not built for.
+``--robustness`` scores each slot under the shifts a real camera goes through and the training does not
+make (:mod:`tools.segmentation.shifts`: gamma 0.6 / 1.6, hue +-15 deg, blur 1.5 px, JPEG 30, 20 % darker),
+with the IoU of person, vehicle, mud and objects called out.
 
 The switch is run as the service runs it: the test images in name order as one camera stream at
 ``--fps`` (frame time, not wall time, so the dwell is reproducible), each frame segmented by the tier
@@ -29,6 +32,7 @@ from services.segmenter.slots import SlotSet
 from services.segmenter.switch import DensitySwitch
 from tools.segmentation.data import Augment, load
 from tools.segmentation.metrics import Scores, confusion, scores
+from tools.segmentation.shifts import SHIFTS
 
 log = logging.getLogger(__name__)
 SHORT = ("sky", "veg", "obj", "pers", "pave", "veh", "mud", "house", "asph", "smooth", "rough", "v.rough", "grass")
@@ -81,6 +85,50 @@ def evaluate(data: Path, split: str, fps: float = 3.0, limit: int | None = None,
     return rows
 
 
+#: Classes the robustness report names one by one.
+CALLED_OUT = ("person", "vehicle", "mud", "objects")
+
+
+def robustness(data: Path, split: str, limit: int | None = None) -> dict[str, dict[str, dict[str, object]]]:
+    """Per slot (as configured) and per photometric shift of :data:`tools.segmentation.shifts.SHIFTS`:
+    mIoU, pixel accuracy and the IoU of :data:`CALLED_OUT`, with "none" the images as they are."""
+    images, labels = load(data, split, limit)
+    params = SegmenterSettings().segmenter
+    specs = params.resolved_slots()
+    out: dict[str, dict[str, dict[str, object]]] = {}
+    for tier in TIERS:
+        spec = specs[tier]
+        if spec is None:
+            continue
+        slots = SlotSet.load({"sparse": spec}, params.threads)
+        if not slots.slots:
+            log.warning("%s slot: not evaluated: %s", tier, "; ".join(slots.problems))
+            continue
+        rows: dict[str, dict[str, object]] = {}
+        for shift, fn in {"none": None, **SHIFTS}.items():
+            cm = _cm()
+            for rgb, lab in zip(images, labels, strict=True):
+                cm += confusion(lab, slots.predict("sparse", rgb if fn is None else fn(rgb)).classes)
+            s = scores(cm)
+            rows[shift] = {"mean_iou": s.mean_iou, "pixel_accuracy": s.pixel_accuracy,
+                           **{c: s.iou[c] for c in CALLED_OUT}}
+        out[tier] = rows
+    return out
+
+
+def robustness_markdown(res: dict[str, dict[str, dict[str, object]]]) -> str:
+    lines = ["| slot | shift | mIoU | change | pixel acc | " + " | ".join(CALLED_OUT) + " |",
+             "|" + "---|" * (5 + len(CALLED_OUT))]
+    for tier, rows in res.items():
+        base = float(rows["none"]["mean_iou"])  # type: ignore[arg-type]
+        for shift, r in rows.items():
+            m = float(r["mean_iou"])  # type: ignore[arg-type]
+            cells = " | ".join("–" if np.isnan(float(r[c])) else f"{float(r[c]):.2f}" for c in CALLED_OUT)  # type: ignore[arg-type]
+            lines.append(f"| {tier} | {shift} | {m:.3f} | {m - base:+.3f} | {float(r['pixel_accuracy']):.3f} | "  # type: ignore[arg-type]
+                         f"{cells} |")
+    return "\n".join(lines)
+
+
 def _switch(slots: SlotSet, images: list[np.ndarray], labels: list[np.ndarray], fps: float) -> dict[str, object]:
     sw = DensitySwitch(SegmenterTunables())
     cm, ms, used = _cm(), [], dict.fromkeys(TIERS, 0)
@@ -125,7 +173,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--fps", type=float, default=3.0, help="frame rate of the switch's stream [Hz]")
     p.add_argument("--limit", type=int)
     p.add_argument("--perturb", action="store_true", help="score photometrically perturbed images")
+    p.add_argument("--robustness", action="store_true",
+                   help="per slot, mIoU under each photometric shift of tools.segmentation.shifts (gamma 0.6 / 1.6, "
+                        "hue +-15 deg, blur 1.5 px, JPEG 30, 20 %% darker)")
     a = p.parse_args(argv)
+    if a.robustness:
+        res = robustness(a.data, a.split, a.limit)
+        sys.stdout.write(robustness_markdown(res) + "\n" + json.dumps({"data": str(a.data), "split": a.split,
+                                                                       "robustness": res}) + "\n")
+        return 0
     rows = evaluate(a.data, a.split, a.fps, a.limit, a.perturb)
     sys.stdout.write(markdown(rows) + "\n" + json.dumps({"data": str(a.data), "split": a.split, "perturb": a.perturb,
                                                          "rows": rows}) + "\n")
