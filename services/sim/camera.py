@@ -149,7 +149,7 @@ def render(scene: Scene, T_odom_camera: F64, model: CameraModel, rng: np.random.
         pos = (T[:3, 3].astype(np.float32) + hits.t[:, None] * d).astype(np.float32)
         ground_z = scene.ground.ravel()[np.maximum(hits.cell, 0)]
         radiance = shade(look, scene.lighting(look), cls, hits.cell, hits.face, pos, d.astype(np.float32),
-                         hits.t, model.focal_px, scene.albedo, ground_z, scene.person)
+                         hits.t, model.focal_px, scene.blotches, ground_z, scene.person)
         rgb = finish(model.to_image(radiance), exp, rng)  # type: ignore[arg-type]
     else:
         rgb = model.to_image(_colors(scene, cls, hits.cell, faces, face_z, model, brightness, rng))  # type: ignore[assignment]

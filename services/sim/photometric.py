@@ -5,13 +5,15 @@ A pixel's colour is computed, not looked up. Per hit of a camera ray:
 - **material**: a base colour per class drawn, per run, from distributions that overlap the way real
   terrain does (mud, packed dirt and gravel roads share browns; grass and vegetation share greens;
   asphalt, pavement and house walls share greys), one variant per object, vehicle, house and person
-  (clothing by height), varied in brightness by the world-fixed albedo blotches;
-- **texture**: the real photographs of ``textures/`` (grass, gravel, brick; CC0) or fine procedural
-  noise, mapped in world coordinates (ground: x, y; vertical faces: along the face and z) at a per-run
+  (clothing by height; a vehicle's windows are dark glass that mirrors the sky), varied in brightness by
+  the world-fixed albedo blotches;
+- **texture**: the real photographs of ``textures/`` (grass, gravel, brick; CC0; the grass turned a
+  quarter for leaves) or fine procedural noise, mapped in world coordinates (ground: x, y; vertical faces: along the face and z) at a per-run
   scale and contrast, filtered by distance (a mip level per pixel footprint);
 - **light**: Lambert shading by the surface normal (from the smoothed heightfield; faces turned to the
   camera) under a sun of random direction and strength plus a sky ambient, with cast shadows (the
-  terrain and the obstacles from a shadow map, the walking person analytically);
+  terrain and the obstacles from a shadow map, the walking person analytically); mud is wet and
+  mirrors the sky at grazing angles (Schlick's Fresnel term);
 - **sky**: a gradient from horizon to zenith, a sun glow and a cloud layer.
 
 Per frame, then: auto-exposure with a random offset, white-balance gains, motion blur along a random
@@ -39,8 +41,9 @@ from common.classes import N_CLASSES, TerrainClass
 F32 = NDArray[np.float32]
 T = TerrainClass
 TEXTURE_DIR: Final = Path(__file__).with_name("textures")
-#: Texture ids: 0 fine procedural noise, then the photographs.
-NOISE, GRASS, GRAVEL, BRICK = 0, 1, 2, 3
+#: Texture ids: 0 fine procedural noise, then the photographs, then the grass photograph turned a quarter
+#: (leaves and stems across, for bushes and hedges).
+NOISE, GRASS, GRAVEL, BRICK, LEAVES = 0, 1, 2, 3, 4
 _PHOTOS: Final = ("grass", "gravel", "brick")
 MIP_LEVELS: Final = 6
 #: Variants per class (objects, vehicles, houses, people differ from one another; one per metre block).
@@ -51,7 +54,7 @@ VARIANTS: Final = 4
 MATERIALS: Final[dict[TerrainClass, tuple[tuple[int, int, int], ...]]] = {
     T.SKY: ((140, 170, 210),),
     T.VEGETATION: ((52, 82, 38), (70, 95, 45), (95, 100, 50), (120, 100, 55)),
-    T.OBJECTS: ((120, 118, 112), (140, 100, 60), (60, 70, 95), (150, 140, 120), (100, 95, 85)),
+    T.OBJECTS: ((120, 118, 112), (140, 100, 60), (40, 70, 160), (200, 90, 30), (170, 40, 40), (100, 95, 85)),
     T.PERSON: ((40, 45, 60), (130, 45, 40), (70, 90, 60), (160, 150, 130), (60, 60, 60), (180, 160, 60)),
     T.PAVEMENT: ((150, 147, 140), (170, 165, 155), (130, 128, 125), (160, 140, 130)),
     T.VEHICLE: ((180, 180, 185), (40, 40, 45), (130, 30, 30), (50, 70, 110), (200, 190, 160), (90, 100, 70)),
@@ -67,20 +70,25 @@ MATERIALS: Final[dict[TerrainClass, tuple[tuple[int, int, int], ...]]] = {
 #: amplitude (share, from the world's coarse albedo).
 SURFACE: Final[dict[TerrainClass, tuple[int, tuple[float, float], tuple[float, float], float]]] = {
     T.SKY: (NOISE, (1.0, 1.0), (0.0, 0.0), 0.0),
-    T.VEGETATION: (GRASS, (0.4, 1.2), (0.5, 0.8), 0.25),
-    T.OBJECTS: (GRAVEL, (1.0, 3.0), (0.2, 0.4), 0.15),
+    T.VEGETATION: (LEAVES, (0.3, 0.8), (0.6, 0.9), 0.25),
+    T.OBJECTS: (NOISE, (0.3, 0.8), (0.15, 0.3), 0.1),
     T.PERSON: (NOISE, (0.3, 0.6), (0.05, 0.15), 0.0),
     T.PAVEMENT: (BRICK, (0.6, 1.2), (0.15, 0.35), 0.1),
     T.VEHICLE: (NOISE, (1.0, 2.0), (0.02, 0.06), 0.0),
-    T.MUD: (GRAVEL, (1.5, 4.0), (0.1, 0.25), 0.35),
+    T.MUD: (NOISE, (1.0, 3.0), (0.1, 0.2), 0.35),
     T.HOUSE: (BRICK, (1.0, 2.0), (0.2, 0.45), 0.1),
     T.ASPHALT_ROAD: (NOISE, (0.2, 0.5), (0.1, 0.25), 0.15),
-    T.SMOOTH_ROAD: (GRAVEL, (2.0, 5.0), (0.1, 0.25), 0.25),
-    T.ROUGH_ROAD: (GRAVEL, (0.6, 1.2), (0.3, 0.5), 0.2),
-    T.VERY_ROUGH_ROAD: (GRAVEL, (0.25, 0.6), (0.45, 0.7), 0.2),
+    T.SMOOTH_ROAD: (NOISE, (0.6, 1.5), (0.08, 0.18), 0.3),
+    T.ROUGH_ROAD: (GRAVEL, (0.8, 1.5), (0.3, 0.45), 0.2),
+    T.VERY_ROUGH_ROAD: (GRAVEL, (0.25, 0.5), (0.5, 0.8), 0.2),
     T.LOW_GRASS: (GRASS, (0.8, 2.0), (0.4, 0.7), 0.3),
 }
 _HAS_VARIANTS: Final = np.isin(np.arange(N_CLASSES), [T.OBJECTS, T.VEHICLE, T.HOUSE, T.PERSON])
+#: A face hit where the smoothed surface's normal is steeper than this (n_z below it) is a wall; above it,
+#: the face of a small step in rough ground, shaded and textured as ground.
+MICRO_FACE_NZ: Final = 0.9
+#: Heights above the ground [m] of a vehicle's windows.
+WINDOWS_M: Final = (1.0, 1.4)
 #: Heights above the ground [m] where a person's trousers end and the shirt ends (head above).
 PERSON_BANDS_M: Final = (0.85, 1.5)
 SKIN: Final = ((200, 160, 130), (150, 110, 80), (110, 75, 55), (230, 200, 170))
@@ -116,6 +124,9 @@ class Look:
     sky_horizon: F32  # (3,)
     cloud_cover: float
     clouds: F32 = field(repr=False)  # (256, 256) in [0, 1]
+    wetness: float = 0.8  # share of the sky mud mirrors (times Fresnel)
+    sky_gain: float = 1.0  # sky radiance relative to a lit white surface's
+
 
     @property
     def sun_elevation_rad(self) -> float:
@@ -157,7 +168,8 @@ def draw_look(rng: np.random.Generator) -> Look:
     clouds = _wrap_blur(rng.random((256, 256)).astype(np.float32), 12.0)
     clouds = (clouds - clouds.min()) / max(float(np.ptp(clouds)), 1e-6)
     return Look(albedo, skin, tex, scale, contrast, blotch, sun_dir, sun_rgb, ambient, zenith, horizon,
-                float(rng.uniform(0.0, 1.0)), clouds.astype(np.float32))
+                float(rng.uniform(0.0, 1.0)), clouds.astype(np.float32), float(rng.uniform(0.5, 1.0)),
+                float(1.5 + 1.5 * (1.0 - overcast)))
 
 
 @dataclass(frozen=True)
@@ -202,6 +214,7 @@ def textures() -> tuple[tuple[F32, ...], ...]:
         if img is None:
             raise FileNotFoundError(f"{TEXTURE_DIR / name}.png: texture missing")
         sources.append(img.astype(np.float32))
+    sources.append(np.ascontiguousarray(sources[GRASS].T))
     for src in sources:
         t = (src - src.mean()) / max(float(src.std()), 1e-6)
         levels = [t.astype(np.float32)]
@@ -275,11 +288,12 @@ class Lighting:
 
 
 def shade(look: Look, lighting: Lighting, cls: NDArray[np.uint8], cell: NDArray[np.intp], face: NDArray[np.bool_],
-          pos: F32, d: F32, t: F32, focal_px: float, albedo_field: NDArray[np.int8], ground_z: F32,
+          pos: F32, d: F32, t: F32, focal_px: float, blotches: F32, ground_z: F32,
           person: tuple[float, float, float, float] | None) -> F32:
     """Linear RGB radiance of every ray (N, 3): surfaces shaded under the look's sun and sky, the sky
     where nothing is hit. ``pos`` (N, 3) hit points, ``d`` (N, 3) unit ray directions, ``t`` ranges [m],
-    ``cell`` padded flat cell indices (-1: sky), ``ground_z`` the terrain height under each hit (a
+    ``cell`` padded flat cell indices (-1: sky), ``blotches`` the world's coarse albedo variation per cell
+    (-1..1, :func:`blotches_of`), ``ground_z`` the terrain height under each hit (a
     person's clothing is banded by the height above it), ``person`` (x, y, radius, top) or None."""
     n = len(cls)
     out = np.empty((n, 3), np.float32)
@@ -289,8 +303,11 @@ def shade(look: Look, lighting: Lighting, cls: NDArray[np.uint8], cell: NDArray[
     if not hit.any():
         return out
     c = cls[hit].astype(np.intp)
-    p, dh, th, fh = pos[hit], d[hit], t[hit], face[hit]
+    p, dh, th = pos[hit], d[hit], t[hit]
     ci = cell[hit]
+    smooth_normal = lighting.normals.reshape(-1, 3)[ci]
+    # a face of a millimetre step in rough ground is ground, not a wall (the smoothed surface is level there)
+    fh = face[hit] & (smooth_normal[:, 2] < MICRO_FACE_NZ)
     # variant per metre block (objects, vehicles, houses, people differ from one another)
     block = (np.floor(p[:, 0]).astype(np.int64) * 73856093) ^ (np.floor(p[:, 1]).astype(np.int64) * 19349663)
     variant = np.where(_HAS_VARIANTS[c], block % VARIANTS, 0).astype(np.intp)
@@ -302,6 +319,11 @@ def shade(look: Look, lighting: Lighting, cls: NDArray[np.uint8], cell: NDArray[
         shirt = look.albedo[int(T.PERSON), (variant[is_person] + 1) % VARIANTS]
         base[is_person] = np.where((above < lo)[:, None], base[is_person],
                                    np.where((above < hi)[:, None], shirt, look.skin[variant[is_person]]))
+    glass = np.zeros(len(c), bool)
+    is_vehicle = c == int(T.VEHICLE)
+    if is_vehicle.any():  # a vehicle's windows: a band of dark glass that mirrors the sky
+        above = p[is_vehicle, 2] - ground_z[hit][is_vehicle]
+        glass[np.flatnonzero(is_vehicle)[(above > WINDOWS_M[0]) & (above < WINDOWS_M[1])]] = True
     # texture in world coordinates: ground (x, y), faces (x + y, z)
     scale = look.texture_scale_m[c]
     u = np.where(fh, p[:, 0] + p[:, 1], p[:, 0]) / scale
@@ -312,11 +334,11 @@ def shade(look: Look, lighting: Lighting, cls: NDArray[np.uint8], cell: NDArray[
     for tid in np.unique(tids):
         k = tids == tid
         tex[k] = sample_texture(int(tid), u[k], v[k], footprint[k])
-    blotch = albedo_field.ravel()[ci].astype(np.float32) / np.float32(127.0)
+    blotch = blotches.ravel()[ci]
     factor = np.clip(1.0 + look.texture_contrast[c] * tex, 0.2, 2.5) * (1.0 + look.blotch[c] * blotch)
     albedo = base * factor[:, None]
     # normals: the smoothed heightfield on tops; a face turned to the camera
-    normal = lighting.normals.reshape(-1, 3)[ci].copy()
+    normal = smooth_normal.copy()
     if fh.any():
         fd = -dh[fh, :2]
         fd /= np.maximum(np.linalg.norm(fd, axis=1, keepdims=True), 1e-6)
@@ -327,8 +349,29 @@ def shade(look: Look, lighting: Lighting, cls: NDArray[np.uint8], cell: NDArray[
         lit = lit * ~_in_person_shadow(p, look, person)
     sky_vis = 0.6 + 0.4 * normal[:, 2]
     light = look.sun_rgb[None, :] * (cos_sun * lit)[:, None] + look.ambient_rgb[None, :] * sky_vis[:, None]
-    out[hit] = albedo * light
+    radiance = albedo * light
+    wet = (c == int(T.MUD)) & ~fh
+    if wet.any():  # mud is wet: it mirrors the sky at grazing angles (Schlick's Fresnel term)
+        nw, dw = normal[wet], dh[wet]
+        cos_i = np.clip(-(dw * nw).sum(1), 0.0, 1.0)
+        mirror = dw + 2.0 * cos_i[:, None] * nw
+        fresnel = 0.02 + 0.98 * (1.0 - cos_i) ** 5
+        wetness = look.wetness * np.clip(0.6 + 0.6 * blotch[wet], 0.0, 1.0)
+        k = (fresnel * wetness)[:, None]
+        radiance[wet] = (1.0 - k) * radiance[wet] + k * _sky(look, mirror.astype(np.float32)) * look.sky_gain
+    if glass.any():
+        g_dir = dh[glass] - 2.0 * (dh[glass] * normal[glass]).sum(1, keepdims=True) * normal[glass]
+        radiance[glass] = 0.02 * light[glass] + 0.35 * _sky(look, g_dir.astype(np.float32)) * look.sky_gain
+    out[hit] = radiance
     return out
+
+
+def blotches_of(albedo: NDArray[np.int8], sigma_cells: float = 3.0) -> F32:
+    """The coarse part of the world's per-cell albedo (-1..1): its speckle, one value per 2 cm cell,
+    would alias into streaks on ground seen at a grazing angle."""
+    a = albedo.astype(np.float32) / np.float32(127.0)
+    b = np.asarray(cv2.GaussianBlur(a, (0, 0), sigma_cells), np.float32)
+    return (b / max(float(np.abs(b).max()), 1e-6)).astype(np.float32)
 
 
 def _in_person_shadow(p: F32, look: Look, person: tuple[float, float, float, float]) -> NDArray[np.bool_]:

@@ -20,7 +20,7 @@ from common.geometry import GridGeometry
 from services.sim import course as C
 from services.sim.courses import CourseName, blocks
 from services.sim.courses.blocks_terrain import build_blocks_terrain
-from services.sim.photometric import Lighting, Look
+from services.sim.photometric import Lighting, Look, blotches_of
 from services.sim.raycast import Field
 from services.sim.route import Lap
 from services.sim.terrain import Terrain, build_terrain
@@ -128,11 +128,19 @@ class Scene:
         self.albedo = np.zeros(self.field.height.shape, np.int8)
         self.albedo[1:-1, 1:-1] = t.albedo
         self.ground = self.field.height.copy()  # the padded terrain without the person
+        self._blotches: NDArray[np.float32] | None = None
         self.person: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)  # x, y, radius, top [m]
         self._stamped: tuple[slice, slice] | None = None
         self.t: float | None = None
         self._lighting: dict[int, tuple[Look, Lighting]] = {}
         self.set_time(0.0)
+
+    @property
+    def blotches(self) -> NDArray[np.float32]:
+        """The coarse albedo variation per padded cell (photometric camera)."""
+        if self._blotches is None:
+            self._blotches = blotches_of(self.albedo)
+        return self._blotches
 
     def lighting(self, look: Look) -> Lighting:
         """The normals and shadow map of the terrain under ``look``'s sun (kept for the latest few looks)."""

@@ -111,6 +111,7 @@ def test_every_texture_is_normalised_and_has_a_pyramid() -> None:
     for pyramid in textures():
         assert abs(float(pyramid[0].mean())) < 1e-3 and abs(float(pyramid[0].std()) - 1.0) < 1e-3
         assert [p.shape[0] for p in pyramid] == [512, 256, 128, 64, 32, 16]
+    assert len(textures()) == 5
 
 
 def test_every_class_gets_a_colour_and_the_materials_overlap() -> None:

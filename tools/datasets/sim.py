@@ -7,7 +7,8 @@ to either side, heading within +-30 deg of the route's, one of the vehicle's cam
 random time (so the person and the lighting vary); with ``--course both`` (the default) even samples come
 from the first course and odd ones from the second. In the photometric style (the default) every sample
 has its own run appearance (materials, textures, sun, sky: ``photometric.draw_look``) and frame exposure
-(domain randomisation), and one sample in ``PERSON_VIEW_SHARE`` looks at the walking person from 2-8 m.
+(domain randomisation); one sample in five looks at the walking person and one in ten at a mud patch,
+from 2-8 m.
 Everything about sample ``i`` depends only on ``(seed, i)``. Layout::
 
     DIR/manifest.json                     seed, counts, ids per split, class pixel shares, colours
@@ -33,7 +34,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import ValidationError
 
-from common.classes import COLORS_RGB, N_CLASSES, NAMES, colorize
+from common.classes import COLORS_RGB, N_CLASSES, NAMES, TerrainClass, colorize
 from common.errors import ConfigError
 from services.runtime import setup_logging
 from services.sim.camera import CameraFrame, render
@@ -67,13 +68,15 @@ def split_of(n: int, seed: int) -> list[str]:
     return out
 
 
-#: Share of the photometric samples that look at the walking person (2-8 m away).
+#: Share of the photometric samples that look at the walking person, and at a mud patch (2-8 m away).
 PERSON_VIEW_SHARE = 0.2
+MUD_VIEW_SHARE = 0.1
 
 
 def sample(rig: Rig, seed: int, i: int, randomise: bool = True) -> CameraFrame:
     """Render sample ``i``: a pose and time drawn from ``[seed, 7, i]``; in the photometric style, with
-    ``randomise``, its own look and exposure (``[seed, 9, i]``) and sometimes a view of the person."""
+    ``randomise``, its own look and exposure (``[seed, 9, i]``) and sometimes a view of the person or of
+    a mud patch."""
     rng = np.random.default_rng([seed, 7, i])
     s, off, dyaw, t = (rng.uniform(0.0, rig.vehicle.lap.length_m), rng.uniform(-MAX_OFFSET_M, MAX_OFFSET_M),
                        rng.uniform(-MAX_YAW_RAD, MAX_YAW_RAD), rng.uniform(0.0, MAX_TIME_S))
@@ -82,8 +85,12 @@ def sample(rig: Rig, seed: int, i: int, randomise: bool = True) -> CameraFrame:
     if look is not None and randomise:
         r2 = np.random.default_rng([seed, 9, i])
         look, exposure = draw_look(r2), draw_exposure(r2, float(r2.uniform(0.0, 1.0)))
-        if r2.random() < PERSON_VIEW_SHARE:
-            s, off, dyaw, camera = _person_view(rig, t, r2)
+        u = r2.random()
+        mud = _mud(rig)
+        if u < PERSON_VIEW_SHARE:
+            s, off, dyaw, camera = _view_of(rig, rig.world.person_xy(t), r2)
+        elif u < PERSON_VIEW_SHARE + MUD_VIEW_SHARE and mud:
+            s, off, dyaw, camera = _view_of(rig, mud[int(r2.integers(len(mud)))], r2)
     x, y, yaw = rig.vehicle.lap.planar(s)
     base = ride_pose(rig.vehicle.ride, rig.vehicle.geom, x - off * math.sin(yaw), y + off * math.cos(yaw), yaw + dyaw)
     rig.scene.set_time(t)
@@ -91,10 +98,10 @@ def sample(rig: Rig, seed: int, i: int, randomise: bool = True) -> CameraFrame:
                   look=look, exposure=exposure)
 
 
-def _person_view(rig: Rig, t: float, rng: np.random.Generator) -> tuple[float, float, float, str]:
-    """A point of the lap 2-8 m from the person at ``t`` (the nearest when none is), and the heading
-    offset that turns a random camera towards the person: (s, lateral offset, yaw offset, camera)."""
-    px, py = rig.world.person_xy(t)
+def _view_of(rig: Rig, target: tuple[float, float], rng: np.random.Generator) -> tuple[float, float, float, str]:
+    """A point of the lap 2-8 m from ``target`` (x, y) (the nearest to 5 m when none is), and the heading
+    offset that turns a random camera towards it: (s, lateral offset, yaw offset, camera)."""
+    px, py = target
     lap = rig.vehicle.lap
     cand = np.linspace(0.0, lap.length_m, 400, endpoint=False)
     xy = np.array([lap.planar(float(c))[:2] for c in cand])
@@ -108,6 +115,12 @@ def _person_view(rig: Rig, t: float, rng: np.random.Generator) -> tuple[float, f
     want = bearing - math.radians(MOUNT_YAW_DEG[camera]) + rng.uniform(-0.3, 0.3)
     dyaw = (want - yaw + math.pi) % (2 * math.pi) - math.pi
     return s, 0.0, dyaw, camera
+
+
+def _mud(rig: Rig) -> list[tuple[float, float]]:
+    """Centres of the world's mud patches."""
+    return [((p.rect.x0 + p.rect.x1) / 2, (p.rect.y0 + p.rect.y1) / 2) for p in rig.world.patches()
+            if p.cls == TerrainClass.MUD]
 
 
 def _write_png(path: Path, rgb: NDArray[np.uint8]) -> None:
