@@ -25,18 +25,29 @@ ROOT = Path(__file__).resolve().parents[2]
 PROTO = ROOT / "models" / "prototype.onnx"
 
 
-@pytest.fixture(scope="module")
-def frame() -> tuple[Image, np.ndarray]:
-    """One simulator camera frame (the data set's sample 0) as an Image, and its true class ids."""
+def sim_frame(style: str) -> tuple[Image, np.ndarray]:
+    """The data set's sample 0 in camera ``style`` as an Image, and its true class ids."""
     from services.sim.rig import Rig
     from services.sim.settings import SimParams
     from tools.datasets.sim import sample
 
-    rig = Rig(SimParams(seed=0))
+    rig = Rig(SimParams(seed=0, camera={"style": style}))
     f = sample(rig, 0, 0)
     img = Image(stamp_ns=time.time_ns(), frame_id="front_optical", camera="front", rgb=f.rgb, K=rig.camera.K,
                 dist=np.zeros(5), T_odom_camera=np.eye(4))
     return img, f.class_ids
+
+
+@pytest.fixture(scope="module")
+def frame() -> tuple[Image, np.ndarray]:
+    """A flat-colour frame: the prototype segments it exactly."""
+    return sim_frame("flat")
+
+
+@pytest.fixture(scope="module")
+def photo_frame() -> tuple[Image, np.ndarray]:
+    """A photometric frame, what the shipped networks are trained on."""
+    return sim_frame("photometric")
 
 
 def start(client: Callable[[], zenoh.Session], endpoint: str, params: SegmenterParams) -> Segmenter:
@@ -71,8 +82,8 @@ def health(bus: zenoh.Session, service: str = "segmenter") -> Health:
 
 
 def test_segments_a_simulator_frame_end_to_end(segmenter: Segmenter, bus: zenoh.Session,
-                                               frame: tuple[Image, np.ndarray]) -> None:
-    img, truth = frame
+                                               photo_frame: tuple[Image, np.ndarray]) -> None:
+    img, truth = photo_frame
     got, sub = collect(bus, keys.semantic("robot", "front"))
     time.sleep(0.3)
     bus.put(keys.camera_image("robot", "front"), encode(img), encoding=MSGPACK)

@@ -20,7 +20,7 @@ def sim_image(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, np.ndarra
     from services.sim.settings import SimParams
     from tools.datasets.sim import sample
 
-    f = sample(Rig(SimParams(seed=0)), 0, 1)
+    f = sample(Rig(SimParams(seed=0, camera={"style": "flat"})), 0, 1)  # the prototype is exact on flat colours
     p = tmp_path_factory.mktemp("img") / "frame.png"
     cv2.imwrite(str(p), f.rgb[..., ::-1])
     return p, f.class_ids
