@@ -8,8 +8,9 @@ A pixel's colour is computed, not looked up. Per hit of a camera ray:
   (clothing by height; a vehicle's windows are dark glass that mirrors the sky), varied in brightness by
   the world-fixed albedo blotches;
 - **texture**: the real photographs of ``textures/`` (grass, gravel, brick; CC0; the grass turned a
-  quarter for leaves) or fine procedural noise, mapped in world coordinates (ground: x, y; vertical faces: along the face and z) at a per-run
-  scale and contrast, filtered by distance (a mip level per pixel footprint);
+  quarter for leaves) or fine procedural noise, mapped in world coordinates (ground: x, y; walls: along
+  the face and z) at a per-run scale and contrast, filtered by distance (a mip level per pixel
+  footprint);
 - **light**: Lambert shading by the surface normal (from the smoothed heightfield; faces turned to the
   camera) under a sun of random direction and strength plus a sky ambient, with cast shadows (the
   terrain and the obstacles from a shadow map, the walking person analytically); mud is wet and
