@@ -236,7 +236,7 @@ class ElevationMap:
         ``centre_margin_cells``: the top of an edge that only spills into a cell (range noise along a
         grazing ray puts points a cell short of the edge) is not taken as the cell's height."""
         g = self.geom
-        nx, ny = g.shape
+        ny = g.shape[1]
         res = g.resolution_m
         dx = p[:, 0] - (np.float32(g.origin_xy_m[0]) + (f // ny).astype(np.float32) * np.float32(res))
         dy = p[:, 1] - (np.float32(g.origin_xy_m[1]) + (f % ny).astype(np.float32) * np.float32(res))

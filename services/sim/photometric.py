@@ -242,18 +242,24 @@ def sample_texture(tex_id: int, u: F32, v: F32, footprint: F32) -> F32:
     return out
 
 
+def surface_normals(height: F32, resolution_m: float) -> F32:
+    """(H, W, 3) unit normals of the heightfield smoothed over 1.5 cells (flat-topped cells on a slope
+    shade as the slope)."""
+    smooth = cv2.GaussianBlur(np.asarray(height, np.float32), (0, 0), 1.5)
+    gx, gy = np.gradient(smooth, resolution_m)
+    n = np.stack([-gx, -gy, np.ones_like(gx)], axis=-1)
+    out: F32 = (n / np.linalg.norm(n, axis=-1, keepdims=True)).astype(np.float32)
+    return out
+
+
 class Lighting:
     """What the light of a :class:`Look` does on a heightfield: surface normals (smoothed heights) and a
     coarse shadow map of the static terrain and obstacles (1 = lit, 0 = in shadow)."""
 
     def __init__(self, height: F32, resolution_m: float, look: Look, normals: F32 | None = None) -> None:
         h = np.asarray(height, np.float32)
-        if normals is None:  # they do not depend on the look: a scene passes them on
-            smooth = cv2.GaussianBlur(h, (0, 0), 1.5)
-            gx, gy = np.gradient(smooth, resolution_m)
-            n = np.stack([-gx, -gy, np.ones_like(gx)], axis=-1)
-            normals = (n / np.linalg.norm(n, axis=-1, keepdims=True)).astype(np.float32)
-        self.normals = normals
+        # the normals do not depend on the look: a scene computes them once and passes them on
+        self.normals = normals if normals is not None else surface_normals(h, resolution_m)
         self.resolution_m = resolution_m
         self.shadow = self._shadow(h, resolution_m, look)
 
@@ -407,6 +413,15 @@ def _sky(look: Look, d: F32) -> F32:
     return result
 
 
+@cache
+def _radius2(h: int, w: int) -> F32:
+    """Squared distance of each pixel from the image centre, 1 at the corners (the vignetting falloff)."""
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    r2: F32 = (((xx - w / 2) ** 2 + (yy - h / 2) ** 2) / ((w / 2) ** 2 + (h / 2) ** 2)).astype(np.float32)
+    r2.setflags(write=False)
+    return r2
+
+
 def finish(radiance: F32, exposure: Exposure, rng: np.random.Generator) -> NDArray[np.uint8]:
     """An (H, W, 3) linear radiance image through the camera: auto-exposure (mean to 0.18) with the
     frame's offset, white balance, motion blur, vignetting, shot and read noise, sRGB 8 bit."""
@@ -422,10 +437,7 @@ def finish(radiance: F32, exposure: Exposure, rng: np.random.Generator) -> NDArr
         for s in np.linspace(-exposure.blur_px, exposure.blur_px, 2 * length):
             k[int(round(c + s * dy)), int(round(c + s * dx))] = 1.0
         img = np.asarray(cv2.filter2D(img, -1, k / k.sum(), borderType=cv2.BORDER_REFLECT), np.float32)
-    h, w = img.shape[:2]
-    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
-    r2 = ((xx - w / 2) ** 2 + (yy - h / 2) ** 2) / ((w / 2) ** 2 + (h / 2) ** 2)
-    img = img * (1.0 - exposure.vignette * r2)[:, :, None]
+    img = img * (1.0 - exposure.vignette * _radius2(*img.shape[:2]))[:, :, None]
     img = np.clip(img, 0.0, None)
     noise = rng.standard_normal(img.shape, dtype=np.float32)
     img = img + noise * np.sqrt(exposure.read_noise ** 2 + exposure.shot_noise ** 2 * img)

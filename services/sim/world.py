@@ -20,7 +20,7 @@ from common.geometry import GridGeometry
 from services.sim import course as C
 from services.sim.courses import CourseName, blocks
 from services.sim.courses.blocks_terrain import build_blocks_terrain
-from services.sim.photometric import Lighting, Look, blotches_of
+from services.sim.photometric import Lighting, Look, blotches_of, surface_normals
 from services.sim.raycast import Field
 from services.sim.route import Lap
 from services.sim.terrain import Terrain, build_terrain
@@ -129,6 +129,7 @@ class Scene:
         self.albedo[1:-1, 1:-1] = t.albedo
         self.ground = self.field.height.copy()  # the padded terrain without the person
         self._blotches: NDArray[np.float32] | None = None
+        self._normals: NDArray[np.float32] | None = None
         self.person: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)  # x, y, radius, top [m]
         self._stamped: tuple[slice, slice] | None = None
         self.t: float | None = None
@@ -149,8 +150,10 @@ class Scene:
             return hit[1]
         if len(self._lighting) >= 4:
             self._lighting.pop(next(iter(self._lighting)))
-        normals = next(iter(self._lighting.values()))[1].normals if self._lighting else None
-        light = Lighting(self.ground, self.field.geometry.resolution_m, look, normals)
+        res = self.field.geometry.resolution_m
+        if self._normals is None:
+            self._normals = surface_normals(self.ground, res)
+        light = Lighting(self.ground, res, look, self._normals)
         self._lighting[id(look)] = (look, light)
         return light
 

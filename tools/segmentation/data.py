@@ -52,14 +52,19 @@ def pairs(root: Path, split: str | None = None) -> list[tuple[Path, Path]]:
     return out
 
 
-def read_rgb(path: Path) -> NDArray[np.uint8]:
-    """An image file as (H, W, 3) uint8 RGB; raises ConfigError when unreadable."""
+def read_image(path: Path, flags: int = cv2.IMREAD_COLOR) -> NDArray[np.generic]:
+    """An image file as OpenCV reads it with ``flags``; raises ConfigError when missing or unreadable."""
     if not path.is_file():
         raise ConfigError(f"{path}: no such file")
-    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if bgr is None:
+    img = cv2.imread(str(path), flags)
+    if img is None:
         raise ConfigError(f"{path}: not a readable image")
-    return np.ascontiguousarray(bgr[..., ::-1])
+    return np.asarray(img)
+
+
+def read_rgb(path: Path) -> NDArray[np.uint8]:
+    """An image file as (H, W, 3) uint8 RGB; raises ConfigError when unreadable."""
+    return np.ascontiguousarray(np.asarray(read_image(path), np.uint8)[..., ::-1])
 
 
 def read_labels(path: Path) -> NDArray[np.uint8]:

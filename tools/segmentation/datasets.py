@@ -22,7 +22,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from functools import partial
+from functools import cache, partial
 from pathlib import Path
 from typing import Final
 
@@ -302,21 +302,19 @@ def read_rellis_list(path: Path, bases: tuple[Path, ...]) -> list[Pair]:
     return out
 
 
+@cache
 def rellis_lut() -> NDArray[np.uint8]:
     """(256,) uint8: RELLIS-3D label id -> our class id (255 for void and ids outside the ontology)."""
     lut = np.full(256, UNKNOWN, np.uint8)
     for rid, name in {**RELLIS_ONTOLOGY, **RELLIS_EXTRA_IDS}.items():
         lut[rid] = _id(RELLIS_TO_OURS[name])
+    lut.setflags(write=False)  # built once, shared
     return lut
 
 
 def rellis_labels(path: Path) -> NDArray[np.uint8]:
     """A RELLIS-3D id label (8-bit grey PNG) -> (H, W) our class ids; raises ConfigError naming the file."""
-    if not path.is_file():
-        raise ConfigError(f"{path}: no such file")
-    ids = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if ids is None:
-        raise ConfigError(f"{path}: not a readable image")
+    ids = data.read_image(path, cv2.IMREAD_UNCHANGED)
     if ids.ndim == 3 and ids.shape[2] >= 3 and np.array_equal(ids[..., 0], ids[..., 1]) \
             and np.array_equal(ids[..., 0], ids[..., 2]):
         ids = ids[..., 0]
