@@ -51,3 +51,13 @@ class ModelError(TerrainError):
 
 class StateWriteError(ConfigError):
     """Persisted state could not be written (disk full, I/O error, read-only file system); nothing changed."""
+
+
+class TransformError(TerrainError, LookupError):
+    """A transform cannot be looked up: unknown frame, no path between frames, or a stamp outside
+    the history beyond the tolerance."""
+
+    def __init__(self, what: str, detail: str, kind: str = "lookup") -> None:
+        self.what = what
+        self.kind = kind
+        super().__init__(f"{what}: {detail}")

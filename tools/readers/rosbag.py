@@ -9,58 +9,31 @@ the message's ``frame_id``.
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
-from common.errors import ConfigError, InvalidInput
+from common.errors import ConfigError, DecodeError, InvalidInput
+from common.ros2.pointcloud2 import DATATYPES, pointcloud2_fields
 from tools.readers.scan import Scan, finite_rows
 
 POINTCLOUD2 = "sensor_msgs/msg/PointCloud2"
-#: sensor_msgs/PointField datatype -> numpy type (without byte order).
-DATATYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
-
-
-def pointcloud2_fields(fields: Sequence[Any], point_step: int, row_step: int, height: int, width: int,
-                       big_endian: bool, data: NDArray[np.uint8] | bytes,
-                       names: Sequence[str]) -> dict[str, NDArray[np.float64]]:
-    """Decode the named scalar fields of a PointCloud2 payload, each as float64 (height * width,).
-
-    :param fields: the message's PointField list (``name``, ``offset``, ``datatype``, ``count``).
-    :raises InvalidInput: on a missing field, an unknown datatype or a payload shorter than the layout.
-    """
-    by_name = {f.name: f for f in fields}
-    order = ">" if big_endian else "<"
-    buf = np.frombuffer(data, np.uint8)
-    if height * row_step > buf.size or width * point_step > row_step:
-        raise InvalidInput("PointCloud2", f"{buf.size} bytes for height {height} x row_step {row_step} "
-                           f"(width {width} x point_step {point_step})", "shape")
-    rows = buf[:height * row_step].reshape(height, row_step)[:, :width * point_step]
-    records = np.ascontiguousarray(rows).reshape(height * width, point_step)
-    out: dict[str, NDArray[np.float64]] = {}
-    for name in names:
-        f = by_name.get(name)
-        if f is None:
-            raise InvalidInput("PointCloud2", f"no field {name!r} among {sorted(by_name)}", "shape")
-        if f.datatype not in DATATYPES:
-            raise InvalidInput("PointCloud2", f"field {name!r} has unknown datatype {f.datatype}", "dtype")
-        dt = np.dtype(order + DATATYPES[f.datatype])
-        if f.offset + dt.itemsize > point_step:
-            raise InvalidInput("PointCloud2", f"field {name!r} at offset {f.offset} overruns point_step {point_step}",
-                               "shape")
-        raw = np.ascontiguousarray(records[:, f.offset:f.offset + dt.itemsize])
-        out[name] = raw.view(dt).ravel().astype(np.float64)
-    return out
+__all__ = ["DATATYPES", "POINTCLOUD2", "pointcloud2_fields", "read_bag", "scan_from_pointcloud2"]
 
 
 def scan_from_pointcloud2(msg: Any, topic: str) -> Scan:
-    """A Scan from a deserialised sensor_msgs/PointCloud2 (frame and stamp from its header)."""
+    """A Scan from a deserialised sensor_msgs/PointCloud2 (frame and stamp from its header).
+
+    :raises InvalidInput: on a layout :func:`common.ros2.pointcloud2.pointcloud2_fields` rejects.
+    """
     names = ["x", "y", "z"] + (["intensity"] if any(f.name == "intensity" for f in msg.fields) else [])
-    cols = pointcloud2_fields(msg.fields, msg.point_step, msg.row_step, msg.height, msg.width, bool(msg.is_bigendian),
-                              msg.data, names)
+    try:
+        cols = pointcloud2_fields(msg.fields, msg.point_step, msg.row_step, msg.height, msg.width,
+                                  bool(msg.is_bigendian), msg.data, names)
+    except DecodeError as e:
+        raise InvalidInput("PointCloud2", str(e), e.kind) from e
     pts = np.stack([cols["x"], cols["y"], cols["z"]], axis=1).astype(np.float32)
     keep = finite_rows(pts)
     stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
