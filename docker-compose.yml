@@ -100,6 +100,28 @@ services:
       <<: *health-timing
       test: ["CMD", "python", "-c", "import sys, urllib.request; sys.exit(0 if urllib.request.urlopen('http://127.0.0.1:8082/livez', timeout=2).status == 200 else 1)"]
 
+  ros2:
+    # optional, next to a ROS 2 robot: docker compose --profile ros2 up -d (docs/ros2.md). Settings as
+    # TTA_ROS2__* variables (style rmw_zenoh | bridge, distro, domain id, namespace, topics); the robot's
+    # rmw_zenohd or zenoh-bridge-ros2dds must reach the zenoh router (or the router connect to it).
+    <<: *tta-service
+    profiles: ["ros2"]
+    command: ["services.ros2"]
+    environment:
+      <<: *tta-env
+      TTA_HTTP__PORT: "8083"
+      TTA_ROS2__STYLE: ${TTA_ROS2_STYLE:-rmw_zenoh}
+      TTA_ROS2__DISTRO: ${TTA_ROS2_DISTRO:-jazzy}
+      TTA_ROS2__DOMAIN_ID: ${ROS_DOMAIN_ID:-0}
+    depends_on:
+      zenoh:
+        condition: service_started
+      fuser:
+        condition: service_healthy
+    healthcheck:
+      <<: *health-timing
+      test: ["CMD", "python", "-c", "import sys, urllib.request; sys.exit(0 if urllib.request.urlopen('http://127.0.0.1:8083/livez', timeout=2).status == 200 else 1)"]
+
   autoheal:
     # restarts the containers labelled autoheal=true whose healthcheck fails (Docker itself does not)
     image: willfarrell/autoheal:${AUTOHEAL_IMAGE_TAG:-1.2.0}

@@ -71,6 +71,9 @@ def build_children(a: argparse.Namespace, token: str) -> list[Child]:
         Child("segmenter", [py, "-m", "services.segmenter"], {**common, "TTA_HTTP__PORT": str(api_port + 2)},
               live_url=livez(api_port + 2)),
     ]
+    if getattr(a, "ros2", False):
+        children.append(Child("ros2", [py, "-m", "services.ros2"], {**common, "TTA_HTTP__PORT": str(api_port + 3)},
+                              live_url=livez(api_port + 3)))
     if not a.no_sim:
         children.append(Child("sim", [py, "-m", "services.sim"], common))
     if getattr(a, "zenoh_credentials", None):
@@ -113,15 +116,17 @@ def parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="verb", required=True)
     up = sub.add_parser("up", help="start router, segmenter, mapper, fuser (and the simulator) on this machine")
     up.add_argument("--no-sim", action="store_true", help="do not start the synthetic sensor source")
+    up.add_argument("--ros2", action="store_true",
+                    help="also start the ROS 2 bridge (TTA_ROS2__* settings, docs/ros2.md; needs the ros2 extra)")
     up.add_argument("--robot", default="robot", help="robot name, the key prefix tta/<robot>/")
     up.add_argument("--router", default="tcp/127.0.0.1:7447", help="Zenoh router endpoint to listen on")
     up.add_argument("--api", type=host_port, default=("127.0.0.1", 8080),
-                    help="REST API and dashboard HOST:PORT (mapper and segmenter health: PORT+1, PORT+2)")
+                    help="REST API and dashboard HOST:PORT (mapper, segmenter, ros2 bridge health: PORT+1, +2, +3)")
     up.add_argument("--config", help="tunables file (JSON or TOML, partial allowed) applied at start")
     up.add_argument("--state-dir", help="where the tunables persist (default ~/.local/state/tta/<robot>)")
     up.add_argument("--zenoh-credentials", metavar="DIR",
-                    help="each child joins Zenoh as its own user (fuser, mapper, segmenter, sim) with the password "
-                         "in DIR/<user>.password (for a router with access control, docs/security.md)")
+                    help="each child joins Zenoh as its own user (fuser, mapper, segmenter, ros2, sim) with the "
+                         "password in DIR/<user>.password (for a router with access control, docs/security.md)")
     up.set_defaults(fn=cmd_up)
     r = sub.add_parser("router", help="run only a Zenoh router")
     r.add_argument("--listen", default="tcp/127.0.0.1:7447")

@@ -105,7 +105,8 @@ class Fuser(Service):
     def _on_health(self, item: Received) -> None:
         """A peer's health, kept only when it names a known service and came on that service's key."""
         h = decode(item.payload, Health)
-        if h.service not in keys.SERVICES or item.key != keys.health(self.robot, h.service):
+        known = h.service in keys.SERVICES or h.service in keys.OPTIONAL_SERVICES
+        if not known or item.key != keys.health(self.robot, h.service):
             raise InvalidInput(item.key, f"health of {h.service!r} on another service's key", "spoofed")
         if h.service != self.name:
             self.peers[h.service] = Peer(h, item.t_recv)
@@ -153,11 +154,12 @@ class Fuser(Service):
         return ("degraded", "; ".join(problems)) if problems else ("ok", "")
 
     def fleet(self) -> dict[str, ServiceHealth]:
-        """Latest health of every service (this one computed now); silent services are ``down``, and so are
-        those whose health does not fit the REST schema (sensors, info), with a detail that says so."""
+        """Latest health of every service (this one computed now) and of each optional service heard from;
+        silent services are ``down``, and so are those whose health does not fit the REST schema (sensors,
+        info), with a detail that says so."""
         now = time.monotonic()
         out: dict[str, ServiceHealth] = {}
-        for name in keys.SERVICES:
+        for name in (*keys.SERVICES, *(n for n in keys.OPTIONAL_SERVICES if n in self.peers)):
             if name == self.name:
                 h, age = self.health(), 0.0
             elif name in self.peers:

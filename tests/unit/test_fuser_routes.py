@@ -15,10 +15,12 @@ from fastapi.testclient import TestClient
 from pydantic import ValidationError
 from starlette.requests import Request
 
+from common import keys
 from common import layers as L
-from common.errors import ConfigError
-from common.messages import GridMap, Health
+from common.errors import ConfigError, InvalidInput
+from common.messages import GridMap, Health, encode
 from common.settings import Tunables, apply_patch
+from common.transport import Received
 from services.fuser.api import config_error, install_error_handlers, settings_validation_error
 from services.fuser.config_store import ConfigStore
 from services.fuser.deps import get_fuser, is_loopback, require_read, require_token
@@ -236,6 +238,23 @@ def test_fleet_reports_a_silent_peer_as_down_even_if_its_health_is_invalid() -> 
                     "segmenter": (health("segmenter"), 5.0)}, timeout_s=3.0)
     assert out["mapper"].status == "down" and out["mapper"].detail.startswith("silent for 5.0")
     assert out["segmenter"].status == "down" and out["segmenter"].counters == {"received": 3}
+
+
+def test_health_of_an_optional_service_is_kept_and_a_stranger_or_a_wrong_key_is_spoofed() -> None:
+    me = SimpleNamespace(name="fuser", robot="robot", peers={})
+    Fuser._on_health(cast(Fuser, me), Received(keys.health("robot", "ros2"), encode(health("ros2")), 1.0))
+    assert me.peers["ros2"].health.service == "ros2"
+    for key, service in ((keys.health("robot", "ros2"), "stranger"), (keys.health("robot", "mapper"), "ros2")):
+        with pytest.raises(InvalidInput) as e:
+            Fuser._on_health(cast(Fuser, me), Received(key, encode(health(service)), 1.0))
+        assert e.value.kind == "spoofed"
+
+
+def test_fleet_lists_an_optional_service_only_once_heard_from() -> None:
+    assert "ros2" not in fleet_of({"mapper": (health("mapper"), 0.1)})
+    out = fleet_of({"ros2": (health("ros2"), 0.1)})
+    assert out["ros2"].status == "ok" and out["mapper"].detail == "never heard from"
+    assert fleet_of({"ros2": (health("ros2"), 5.0)}, timeout_s=3.0)["ros2"].status == "down"
 
 
 # --- config -----------------------------------------------------------------------------------------------------
