@@ -69,8 +69,8 @@ class Slots(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     sparse: SlotSpec | None = _slot("denseaspp_mbv2.int8.onnx")
-    moderate: SlotSpec | None = _slot("denseaspp_mbv2.int8.onnx", "erfnet.int8.onnx")
-    dense: SlotSpec | None = _slot("ddrnet23_slim.int8.onnx")
+    moderate: SlotSpec | None = _slot("denseaspp_mbv2.int8.onnx", "ddrnet23_slim.int8.onnx")
+    dense: SlotSpec | None = _slot("denseaspp_mbv2.int8.onnx", "ddrnet23_slim.int8.onnx")
 
     def get(self, tier: Tier) -> SlotSpec | None:
         return getattr(self, tier)  # type: ignore[no-any-return]

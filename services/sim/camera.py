@@ -130,11 +130,13 @@ def _colors(scene: Scene, cls: NDArray[np.uint8], cell: NDArray[np.intp], faces:
 
 def render(scene: Scene, T_odom_camera: F64, model: CameraModel, rng: np.random.Generator,
            brightness: float = 1.0, with_depth: bool = True, look: Look | None = None,
-           exposure: Exposure | None = None) -> CameraFrame:
+           exposure: Exposure | None = None, depth_rng: np.random.Generator | None = None) -> CameraFrame:
     """Render the camera whose optical frame has the true pose ``T_odom_camera`` (4, 4).
 
     With a ``look`` the image is photometric (:mod:`services.sim.photometric`, ``exposure`` drawn from
-    ``rng`` when not given; ``brightness`` unused); without, flat class colours plus texture offsets."""
+    ``rng`` when not given; ``brightness`` unused); without, flat class colours plus texture offsets.
+    The depth noise comes from ``depth_rng`` (default ``rng``, after the image's draws): with its own
+    generator the depth is the same whatever the image style."""
     T = np.asarray(T_odom_camera, np.float64)
     rays, norm = model.rays
     d = rotate(rays, T[:3, :3])
@@ -156,7 +158,7 @@ def render(scene: Scene, T_odom_camera: F64, model: CameraModel, rng: np.random.
     depth = np.full(len(cls), np.nan, np.float32)
     if with_depth:
         z = hits.t / norm
-        z += model.sigma_z(z) * rng.standard_normal(len(z), dtype=np.float32)
+        z += model.sigma_z(z) * (depth_rng or rng).standard_normal(len(z), dtype=np.float32)
         keep = (z >= model.min_depth_m) & (z <= model.max_depth_m)  # NaN -> False
         depth[keep] = z[keep]
     return CameraFrame(rgb, model.to_image(depth), model.to_image(cls))  # type: ignore[arg-type]

@@ -27,7 +27,7 @@ from services.sim.world import World, make_world
 
 F64 = NDArray[np.float64]
 #: Stream ids in the noise seeds.
-_LIDAR, _CAMERA, _RIGHT, _EXPOSURE, _LOOK = 1, 10, 20, 30, 11
+_LIDAR, _CAMERA, _RIGHT, _EXPOSURE, _LOOK, _DEPTH = 1, 10, 20, 30, 11, 40
 
 
 @dataclass(frozen=True)
@@ -134,7 +134,7 @@ class Rig:
         exposure = (draw_exposure(self._rng(_EXPOSURE + index, c), self.params.speed_mps)
                     if self.look is not None else None)
         return render(self.scene, T, self.camera, self._rng(stream, c), self.brightness(c.t_s), with_depth,
-                      self.look, exposure)
+                      self.look, exposure, self._rng(_DEPTH + 10 * right + index, c))
 
     def image(self, camera: str, c: Capture) -> Image:
         f = self.frame(camera, c)

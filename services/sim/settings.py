@@ -57,7 +57,7 @@ class CameraParams(BaseModel):
     max_depth_m: float = Field(10.0, gt=0.0)
     stereo: bool = Field(False, description="also publish rectified left/right pairs")
     style: Literal["photometric", "flat"] = Field(
-        "flat", description="photometric: materials, photographic textures, sun, shadows, sky, exposure and "
+        "photometric", description="photometric: materials, photographic textures, sun, shadows, sky, exposure and "
                                    "sensor effects drawn per run and per frame (services/sim/photometric.py); flat: "
                                    "the label colour of each class plus small texture offsets")
     texture_levels: int = Field(8, ge=0, le=40,

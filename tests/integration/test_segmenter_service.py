@@ -40,9 +40,15 @@ def sim_frame(style: str) -> tuple[Image, np.ndarray]:
 
 @pytest.fixture(scope="module")
 def frame() -> tuple[Image, np.ndarray]:
-    """A flat-colour frame (the simulator's default style, which the shipped networks were trained on and
-    the prototype segments exactly)."""
+    """A flat-colour frame (the prototype segments it exactly)."""
     return sim_frame("flat")
+
+
+@pytest.fixture(scope="module")
+def photo_frame() -> tuple[Image, np.ndarray]:
+    """A photometric frame (the simulator's default style, which the shipped networks were trained on; the
+    nearest-colour prototype reads ~5 % of its pixels)."""
+    return sim_frame("photometric")
 
 
 def start(client: Callable[[], zenoh.Session], endpoint: str, params: SegmenterParams) -> Segmenter:
@@ -77,8 +83,8 @@ def health(bus: zenoh.Session, service: str = "segmenter") -> Health:
 
 
 def test_segments_a_simulator_frame_end_to_end(segmenter: Segmenter, bus: zenoh.Session,
-                                               frame: tuple[Image, np.ndarray]) -> None:
-    img, truth = frame
+                                               photo_frame: tuple[Image, np.ndarray]) -> None:
+    img, truth = photo_frame
     got, sub = collect(bus, keys.semantic("robot", "front"))
     time.sleep(0.3)
     bus.put(keys.camera_image("robot", "front"), encode(img), encoding=MSGPACK)
@@ -93,7 +99,7 @@ def test_segments_a_simulator_frame_end_to_end(segmenter: Segmenter, bus: zenoh.
     assert h.status == "ok" and h.info is not None
     assert {"tier", "model", "density", "latency_ms", "slot_dense", "next_tier", "switches"} <= set(h.info)
     assert h.info["model"] == "denseaspp_mbv2.int8" and h.info["tier"] == "sparse"
-    assert h.info["slot_moderate"] == "denseaspp_mbv2.int8+erfnet.int8"
+    assert h.info["slot_moderate"] == h.info["slot_dense"] == "denseaspp_mbv2.int8+ddrnet23_slim.int8"
     assert h.info["available"] == "sparse,moderate,dense"
     sub.undeclare()
 

@@ -26,6 +26,19 @@ def sim_image(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, np.ndarra
     return p, f.class_ids
 
 
+@pytest.fixture(scope="module")
+def photo_image(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, np.ndarray]:
+    """The same sample in the simulator's default, photometric style (what the shipped networks learned)."""
+    from services.sim.rig import Rig
+    from services.sim.settings import SimParams
+    from tools.datasets.sim import sample
+
+    f = sample(Rig(SimParams(seed=0, camera={"style": "photometric"})), 0, 1)
+    p = tmp_path_factory.mktemp("photo") / "frame.png"
+    cv2.imwrite(str(p), f.rgb[..., ::-1])
+    return p, f.class_ids
+
+
 def read_classes(path: Path) -> np.ndarray:
     return labels_from_colors(np.ascontiguousarray(cv2.imread(str(path))[..., ::-1]))
 
@@ -41,8 +54,8 @@ def test_prototype_everywhere_reproduces_the_labels(sim_image: tuple[Path, np.nd
 
 
 @pytest.mark.parametrize("tier", ["sparse", "moderate", "dense", None])
-def test_shipped_slots_segment_offline(sim_image: tuple[Path, np.ndarray], tmp_path: Path, tier: str | None) -> None:
-    path, truth = sim_image
+def test_shipped_slots_segment_offline(photo_image: tuple[Path, np.ndarray], tmp_path: Path, tier: str | None) -> None:
+    path, truth = photo_image
     args = ["segment", str(path), "-o", str(tmp_path)] + (["--tier", tier] if tier else [])
     assert offline.main(args) == 0
     out = read_classes(tmp_path / "frame.png")

@@ -134,7 +134,16 @@ def test_messages_carry_the_drifting_pose_and_sensors_the_true_view(rig: Rig) ->
     assert image.T_odom_camera == pytest.approx(odom.T_odom_base @ camera_mount("right"))
 
 
-def test_semi_global_matching_recovers_the_disparity_of_a_stereo_pair(rig: Rig) -> None:
+def test_depth_does_not_depend_on_the_image_style() -> None:
+    c = Capture(30.0, 0)
+    photo, flat = (Rig(SimParams(camera={"style": s})).frame("front", c) for s in ("photometric", "flat"))
+    assert not np.array_equal(photo.rgb, flat.rgb) and np.isfinite(flat.depth).mean() > 0.5
+    np.testing.assert_array_equal(photo.depth, flat.depth)
+
+
+def test_semi_global_matching_recovers_the_disparity_of_a_stereo_pair() -> None:
+    """On the flat style's texture (on photometric pairs the matcher is weaker: docs/accuracy.md)."""
+    rig = Rig(SimParams(camera={"style": "flat"}))
     c = Capture(30.0, 0)
     pair = rig.stereo("front", c)
     assert pair.baseline_m == 0.12 and pair.left.shape == pair.right.shape == (240, 320, 3)
