@@ -139,6 +139,8 @@ def parser() -> argparse.ArgumentParser:
     sub.add_parser("bench", help="speed benchmarks on this machine (tta bench NAME [--quick]: a table + JSON)")
     sub.add_parser("eval", help="accuracy against the simulator's ground truth (see tta eval --help)")
     sub.add_parser("map", help="offline: map recorded point clouds (tta map FILE... -o OUT; see tta map --help)")
+    sub.add_parser("replay", help="play ROS 1/2 bags onto our keys through the ROS 2 bridge's conversion "
+                   "(tta replay BAG... [--rate R] [--loop]; see tta replay --help)")
     sub.add_parser("segment", help="offline: segment images to colour-coded PNGs (tta segment IMAGE... -o OUTDIR)")
     sub.add_parser("train-segmenter", help="train a segmentation network and export ONNX (needs the train extra)")
     return p
@@ -155,6 +157,9 @@ def _own_parser(verb: str) -> Callable[[list[str]], int] | None:
     if verb == "bench":
         from tools.bench import main as bench_main
         return bench_main
+    if verb == "replay":
+        from tools.replay import main as replay_main
+        return replay_main
     if verb == "segment":
         from tools.segmentation.segment import segment_main
         return segment_main

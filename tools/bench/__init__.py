@@ -38,9 +38,14 @@ def _sim() -> Benchmark:
     return sim.BENCHMARK
 
 
+def _ros2() -> Benchmark:
+    from tools.bench import ros2
+    return ros2.BENCHMARK
+
+
 #: Benchmark name -> loader (modules are imported only when their benchmark runs).
 REGISTRY: Mapping[str, Callable[[], Benchmark]] = {
-    "mapper": _mapper, "fuser": _fuser, "segmenter": _segmenter, "sim": _sim}
+    "mapper": _mapper, "fuser": _fuser, "segmenter": _segmenter, "sim": _sim, "ros2": _ros2}
 
 
 def get(name: str) -> Benchmark:
