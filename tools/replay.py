@@ -27,6 +27,7 @@ import time
 from collections import Counter
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -36,7 +37,7 @@ from common.messages import Message, encode
 from common.ros2.convert import CloudData, ImageData
 from common.settings import MessageLimits
 from services.ros2.endpoints import Endpoint, inputs
-from services.ros2.ingest import Ingest
+from services.ros2.ingest import Ingest, convert_or_wait
 from services.ros2.settings import Ros2Params, Ros2Settings
 from services.runtime import check_size
 
@@ -173,12 +174,7 @@ class Converter:
         for topic, w in list(self.waiting.items()):
             expired = final or bag_ns - w.since_ns >= self.p.tf_wait_s * 1e9
             try:
-                try:
-                    self._convert(w.endpoint, w.data, strict=True)
-                except TransformError:
-                    if not expired:
-                        raise
-                    self._convert(w.endpoint, w.data, strict=False)
+                if convert_or_wait(partial(self._convert, w.endpoint, w.data), expired):
                     self.stats.tf_tolerance_used += 1
             except TransformError as err:
                 if expired:

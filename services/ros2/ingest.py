@@ -9,11 +9,12 @@ message it cannot use, and nothing else on purpose.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 
 import numpy as np
 from numpy.typing import NDArray
 
-from common.errors import DecodeError, InvalidInput
+from common.errors import DecodeError, InvalidInput, TransformError
 from common.messages import Image, Odometry, PointCloud
 from common.ros2.convert import (
     DEPTH_ENCODINGS,
@@ -34,6 +35,22 @@ F64 = NDArray[np.float64]
 #: Our names of the robot's odometry and base frames (docs/conventions.md).
 ODOM: str = "odom"
 BASE: str = "base"
+
+
+def convert_or_wait(convert: Callable[[bool], None], expired: bool) -> bool:
+    """Run ``convert(True)`` (TF must bracket the stamp); once ``expired``, fall back to ``convert(False)``
+    (TF's end samples within the tolerance). The bridge and ``tta replay`` place waiting messages so.
+
+    :returns: whether the tolerance was needed. :raises TransformError: not placeable (yet).
+    """
+    try:
+        convert(True)
+        return False
+    except TransformError:
+        if not expired:
+            raise
+    convert(False)
+    return True
 
 
 class Ingest:

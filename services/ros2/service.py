@@ -17,7 +17,7 @@ from common.ros2.keys import decode_attachment, parse_data_key
 from common.transport import Received, publisher, token
 from services.ros2.endpoints import Endpoint, Role, inputs, liveliness_tokens, outputs
 from services.ros2.inbox import RosInbox, RosSample
-from services.ros2.ingest import Ingest
+from services.ros2.ingest import Ingest, convert_or_wait
 from services.ros2.outputs import MapOutput
 from services.ros2.settings import Ros2Settings
 from services.runtime import Service, Status, check_size
@@ -142,12 +142,7 @@ class Ros2Bridge(Service):
         for topic, w in list(self.waiting.items()):
             expired = now - w.since_s >= self.p.tf_wait_s
             try:
-                try:
-                    self._convert(w.endpoint, w.data, strict=True)
-                except TransformError:
-                    if not expired:
-                        raise
-                    self._convert(w.endpoint, w.data, strict=False)
+                if convert_or_wait(partial(self._convert, w.endpoint, w.data), expired):
                     self.counters.inc("tf_tolerance_used")
             except TransformError as err:
                 w.error = err
