@@ -89,6 +89,29 @@ def test_train_segmenter_command_end_to_end(tmp_path: Path) -> None:
     assert m.predict(image(120, 160)).classes.shape == (120, 160)
 
 
+def test_a_checkpoint_restores_the_trained_weights_and_refuses_another_arch(tmp_path: Path) -> None:
+    from tools.datasets.sim import write_dataset
+    from tta import cli as offline
+
+    write_dataset(tmp_path / "ds", 6, seed=4)
+    common = ["train-segmenter", "--data", str(tmp_path / "ds"), "--size", "64x80", "--batch", "2",
+              "--val-limit", "1", "--export-size", "64x96"]
+    ckpt = tmp_path / "w.pt"
+    assert offline.main([*common, "--arch", "denseaspp_mbv2", "-o", str(tmp_path / "a.onnx"), "--epochs", "1",
+                         "--checkpoint", str(ckpt)]) == 0
+    # no further training: the export from the checkpoint is the trained network, not a fresh one
+    assert offline.main([*common, "--arch", "denseaspp_mbv2", "-o", str(tmp_path / "b.onnx"), "--epochs", "0",
+                         "--init", str(ckpt)]) == 0
+    assert offline.main([*common, "--arch", "denseaspp_mbv2", "-o", str(tmp_path / "c.onnx"), "--epochs", "0",
+                         "--seed", "5"]) == 0
+    rgb = image(64, 96, 3)
+    a, b, c = (SegmentationModel(tmp_path / f"{n}.onnx", mean=MEAN, std=STD).scores(rgb) for n in "abc")
+    np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
+    assert float(np.max(np.abs(a - c))) > 1e-3
+    assert offline.main([*common, "--arch", "erfnet", "-o", str(tmp_path / "d.onnx"), "--epochs", "0",
+                         "--init", str(ckpt)]) == 2
+
+
 def test_class_weights_are_inverse_sqrt_frequency_mean_one_capped_and_ignore_unknown() -> None:
     from common.classes import UNKNOWN
     from tools.segmentation.train import class_weights

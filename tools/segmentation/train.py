@@ -131,6 +131,26 @@ def train(model: nn.Module, a: argparse.Namespace, layout: datasets.Layout) -> d
             "history": history}
 
 
+def load_checkpoint(model: nn.Module, path: Path, arch: str) -> None:
+    """Load a ``--checkpoint`` file's weights into ``model``.
+
+    :raises ConfigError: unreadable file, another architecture or class list, or weights that do not fit.
+    """
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except (OSError, RuntimeError, EOFError, ValueError) as e:
+        raise ConfigError(f"{path}: not a readable checkpoint ({e})") from e
+    if not isinstance(ckpt, dict) or "state_dict" not in ckpt:
+        raise ConfigError(f"{path}: not a tta train-segmenter checkpoint")
+    if ckpt.get("arch") != arch or list(ckpt.get("classes", ())) != list(NAMES):
+        raise ConfigError(f"{path}: weights of {ckpt.get('arch')!r} for classes {ckpt.get('classes')}, "
+                          f"not {arch!r} for the 13 classes")
+    try:
+        model.load_state_dict(ckpt["state_dict"])
+    except RuntimeError as e:
+        raise ConfigError(f"{path}: weights do not fit {arch}: {e}") from e
+
+
 def size_arg(text: str) -> tuple[int, int]:
     h, _, w = text.lower().partition("x")
     if not (h.isdigit() and w.isdigit()) or int(h) % 8 or int(w) % 8:
@@ -165,6 +185,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--focus-p", type=float, default=0.5,
                    help="share of crops placed around a pixel of a rare class (0: plain random crops)")
     p.add_argument("--rare-share", type=float, default=0.01, help="a class under this pixel share is rare")
+    p.add_argument("--init", type=Path, metavar="CKPT",
+                   help="start from the weights of a --checkpoint file of the same --arch (continue or fine-tune)")
+    p.add_argument("--checkpoint", type=Path, metavar="CKPT",
+                   help="also write the trained torch weights here (for a later --init)")
     return p
 
 
@@ -195,7 +219,13 @@ def run(a: argparse.Namespace) -> int:
     torch.set_num_threads(a.threads)
     layout = datasets.open_layout(a.kind, a.root)
     model = build(a.arch, N_CLASSES)
+    if a.init is not None:
+        load_checkpoint(model, a.init, a.arch)
     report = train(model, a, layout)
+    if a.checkpoint is not None:
+        a.checkpoint.parent.mkdir(parents=True, exist_ok=True)
+        torch.save({"arch": a.arch, "classes": list(NAMES), "epochs": a.epochs, "init": str(a.init or ""),
+                    "state_dict": model.state_dict()}, a.checkpoint)
     meta = {"tta.classes": ",".join(NAMES), "tta.arch": a.arch, "tta.mean": json.dumps(data.MEAN),
             "tta.std": json.dumps(data.STD),
             "tta.train": json.dumps({"data": str(a.root), "dataset": a.kind, "epochs": a.epochs, "size": a.size,
