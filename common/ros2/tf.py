@@ -160,15 +160,15 @@ class TfBuffer:
         if cut:
             del edge.stamps[:cut], edge.translations[:cut], edge.quaternions[:cut]
 
-    def _edge_at(self, child: str, stamp_ns: int) -> F64:
+    def _edge_at(self, child: str, stamp_ns: int, tolerance_ns: int) -> F64:
         """``T_parent_child`` (4, 4) of ``child``'s edge at ``stamp_ns``."""
         e = self._edges[child]
         if e.static:
             return transform_matrix(e.translations[0], e.quaternions[0])
         s = e.stamps
-        if stamp_ns < s[0] - self.tolerance_ns or stamp_ns > s[-1] + self.tolerance_ns:
+        if stamp_ns < s[0] - tolerance_ns or stamp_ns > s[-1] + tolerance_ns:
             raise TransformError(f"{e.parent} -> {child}", f"stamp {stamp_ns} ns is outside the history "
-                                 f"[{s[0]}, {s[-1]}] ns (tolerance {self.tolerance_ns} ns)", "extrapolation")
+                                 f"[{s[0]}, {s[-1]}] ns (tolerance {tolerance_ns} ns)", "extrapolation")
         if stamp_ns <= s[0]:
             return transform_matrix(e.translations[0], e.quaternions[0])
         if stamp_ns >= s[-1]:
@@ -187,18 +187,19 @@ class TfBuffer:
                 raise TransformError(frame, f"parent chain longer than {MAX_DEPTH} frames (a cycle?)", "cycle")
         return chain
 
-    def _to_ancestor(self, chain: list[str], ancestor: str, stamp_ns: int) -> F64:
+    def _to_ancestor(self, chain: list[str], ancestor: str, stamp_ns: int, tolerance_ns: int) -> F64:
         """``T_ancestor_frame`` for ``frame = chain[0]``, composing the edges up to ``ancestor``."""
         T = np.eye(4)
         for child in chain[:chain.index(ancestor)]:
-            T = self._edge_at(child, stamp_ns) @ T
+            T = self._edge_at(child, stamp_ns, tolerance_ns) @ T
         return T
 
-    def lookup(self, parent: str, child: str, stamp_ns: int) -> F64:
+    def lookup(self, parent: str, child: str, stamp_ns: int, strict: bool = False) -> F64:
         """``T_parent_child`` (4, 4) float64 at ``stamp_ns`` [ns]: maps points in ``child`` into ``parent``.
 
         The frames may be any two frames of one tree (e.g. ``odom`` and ``velodyne`` through
-        ``base_link``); each dynamic edge on the path is interpolated at ``stamp_ns``.
+        ``base_link``); each dynamic edge on the path is interpolated at ``stamp_ns``. With ``strict``
+        every dynamic edge must have samples on both sides of the stamp (no tolerance).
 
         :raises TransformError: kind ``unknown_frame`` for a frame no edge names, ``disconnected`` for
             frames in different trees, ``extrapolation`` for a stamp outside an edge's history.
@@ -212,8 +213,9 @@ class TfBuffer:
         if common is None:
             raise TransformError(f"{parent} <- {child}", f"no common ancestor (roots {up_parent[-1]!r} and "
                                  f"{up_child[-1]!r})", "disconnected")
-        T_common_child = self._to_ancestor(up_child, common, int(stamp_ns))
-        T_common_parent = self._to_ancestor(up_parent, common, int(stamp_ns))
+        tol = 0 if strict else self.tolerance_ns
+        T_common_child = self._to_ancestor(up_child, common, int(stamp_ns), tol)
+        T_common_parent = self._to_ancestor(up_parent, common, int(stamp_ns), tol)
         return invert(T_common_parent) @ T_common_child
 
     def lookup_rt(self, parent: str, child: str, stamp_ns: int) -> tuple[F64, F64]:

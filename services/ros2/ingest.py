@@ -76,13 +76,7 @@ class Ingest:
         """
         if frame == self.p.odom_frame:
             return np.eye(4)
-        tolerance = self.tf.tolerance_ns
-        if strict:
-            self.tf.tolerance_ns = 0
-        try:
-            return self.tf.lookup(self.p.odom_frame, frame, stamp_ns)
-        finally:
-            self.tf.tolerance_ns = tolerance
+        return self.tf.lookup(self.p.odom_frame, frame, stamp_ns, strict)
 
     # --- TF and odometry ------------------------------------------------------------------------
     def tf_message(self, raw: bytes, static: bool) -> int:

@@ -117,7 +117,7 @@ def test_odometry_in_another_frame_is_refused_and_strict_lookups_do_not_use_the_
     assert ing.pose("base_link", 10**18 + 50_000_000)[0, 3] == 1.0  # within the tolerance: the end sample
     with pytest.raises(TransformError):
         ing.pose("base_link", 10**18 + 50_000_000, strict=True)
-    assert ing.tf.tolerance_ns == 100_000_000  # restored
+    assert ing.tf.tolerance_ns == 100_000_000  # a strict lookup leaves the buffer as it was
 
 
 @pytest.mark.parametrize("seed", range(4))
