@@ -8,6 +8,10 @@ map changes inside the scan's footprint only. Late TRANSIENT_LOCAL ROS2Subscribe
 costmap and grid_map from the bridge's latched publishers, equal to the msgpack fused map cell for cell
 (the real scan's map is its own asymmetric test pattern). With Jazzy keys and with Humble's
 TypeHashNotSupported; the SDK speaks rmw_zenoh only, so bridge style is covered by test_ros2_bridge.py.
+
+The issue's nested topics (/tta/costmap) meet a bug in the SDK's publisher discovery (see NESTED): they
+run once as the SDK ships (a strict xfail, which turns into a failure the day the SDK is fixed) and once
+with that one expression corrected, everything else the SDK's own code.
 """
 
 from __future__ import annotations
@@ -159,6 +163,23 @@ def odometry(stamp_ns: int) -> dict[str, Any]:
                     twist=c("geometry_msgs/msg/Twist")(linear=zero, angular=zero), covariance=np.zeros(36)))
 
 
+def discover_with_inner_slashes_mangled(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Correct the SDK's publisher discovery for nested topics: it builds its liveliness pattern from
+    ``self.topic`` with only the leading '/' dropped; hand it the topic with the inner ones written as
+    '%' (rmw_zenoh's mangling, which the SDK applies to the tokens it declares) for that one call."""
+    discover = sdk.ROS2Subscriber._discover_publishers
+
+    def mangled(self: Any) -> list[str]:
+        topic = self.topic
+        self.topic = "/" + topic.lstrip("/").replace("/", "%")
+        try:
+            return list(discover(self))
+        finally:
+            self.topic = topic
+
+    monkeypatch.setattr(sdk.ROS2Subscriber, "_discover_publishers", mangled)
+
+
 def matching(p: Any) -> bool:
     """Whether the SDK publisher's zenoh publisher has a subscriber (the stub says bool; it is a status)."""
     return bool(p.pub.matching_status.matching)
@@ -172,12 +193,17 @@ def odom_points(points: np.ndarray) -> np.ndarray:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("distro", ["jazzy", "humble"])
-@pytest.mark.parametrize("out_topics", [pytest.param(FLAT, id="flat"), pytest.param(NESTED, id="nested", marks=(
-    pytest.mark.xfail(strict=True, raises=AssertionError, reason=SDK_NESTED_BUG)))])
+@pytest.mark.parametrize(("out_topics", "sdk_fixed"), [
+    pytest.param(FLAT, False, id="flat"),
+    pytest.param(NESTED, True, id="nested-discovery-fixed"),
+    pytest.param(NESTED, False, id="nested-as-shipped", marks=(
+        pytest.mark.xfail(strict=True, raises=AssertionError, reason=SDK_NESTED_BUG)))])
 def test_sdk_robot_in_fused_map_out_to_late_sdk_subscribers(
-        distro: str, out_topics: tuple[str, str], offline_sdk: Path, client: Callable[[], zenoh.Session],
-        router_endpoint: str) -> None:
+        distro: str, out_topics: tuple[str, str], sdk_fixed: bool, offline_sdk: Path,
+        client: Callable[[], zenoh.Session], router_endpoint: str, monkeypatch: pytest.MonkeyPatch) -> None:
     costmap, grid_map = out_topics
+    if sdk_fixed:
+        discover_with_inner_slashes_mangled(monkeypatch)
     port = int(router_endpoint.rsplit(":", 1)[1])
     type_hash = "TypeHashNotSupported" if distro == "humble" else None
     z = zenoh_settings(router_endpoint)
