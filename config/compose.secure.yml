@@ -6,8 +6,10 @@
 #
 # TTA_SECRETS_DIR (outside this repository) holds ca.pem, router.pem, router.key (the router's
 # certificate must name "zenoh" and 127.0.0.1), zenoh-users.txt (user:password lines) and one
-# password file per service: fuser.password, mapper.password, segmenter.password.
-# Sensor drivers on the host then join on tls/127.0.0.1:7447 with the CA and a user of their own.
+# password file per service: fuser.password, mapper.password, segmenter.password, and ros2.password
+# for the ROS 2 bridge (--profile ros2; an empty file when it is not used).
+# Sensor drivers on the host then join on tls/127.0.0.1:7447 with the CA and a user of their own; the
+# robot's ROS 2 nodes with the user rosnode (docs/ros2.md, "Behind the secure router").
 
 x-tta-secure-env: &tta-secure-env
   TTA_ZENOH__CONNECT: '["tls/zenoh:7447"]'
@@ -44,6 +46,13 @@ services:
       TTA_ZENOH__PASSWORD_FILE: /run/secrets/zenoh-segmenter
     secrets: [zenoh-ca, zenoh-segmenter]
 
+  ros2:
+    environment:
+      <<: *tta-secure-env
+      TTA_ZENOH__USER: ros2
+      TTA_ZENOH__PASSWORD_FILE: /run/secrets/zenoh-ros2
+    secrets: [zenoh-ca, zenoh-ros2]
+
 secrets:
   zenoh-ca:
     file: ${TTA_SECRETS_DIR}/ca.pem
@@ -53,3 +62,5 @@ secrets:
     file: ${TTA_SECRETS_DIR}/mapper.password
   zenoh-segmenter:
     file: ${TTA_SECRETS_DIR}/segmenter.password
+  zenoh-ros2:
+    file: ${TTA_SECRETS_DIR}/ros2.password

@@ -34,7 +34,7 @@ from tools.launch import free_port
 from tta.router import router_config
 
 EXAMPLE = REPO / "config" / "zenoh-router-secure.json5"
-USERS = ("fuser", "mapper", "segmenter", "sim", "observer")
+USERS = ("fuser", "mapper", "segmenter", "sim", "ros2", "rosnode", "observer")
 ROBOT = "robot"
 #: What each user may publish, written from the task's policy (not read from the config under test).
 MAY_PUBLISH: dict[str, set[str]] = {
@@ -42,8 +42,13 @@ MAY_PUBLISH: dict[str, set[str]] = {
     "mapper": {"map/elevation", "health/mapper"},
     "segmenter": {"semantic/front", "health/segmenter"},
     "sim": {"sensor/lidar/front", "sensor/camera/front/image", "odom"},
+    "ros2": {"sensor/lidar/front", "sensor/camera/front/image", "odom", "health/ros2"},
+    "rosnode": set(),
     "observer": set(),
 }
+#: Who may publish on the ROS 2 graph (rmw_zenoh keys of domain 0): the bridge and the robot's nodes.
+MAY_PUBLISH_ROS = {"ros2", "rosnode"}
+ROS_KEY = "0/velodyne_points/sensor_msgs::msg::dds_::PointCloud2_/TypeHashNotSupported"
 ALL_KEYS = sorted(set().union(*MAY_PUBLISH.values()))
 #: A connection that the router refuses only fails when the client gives up; enough for loopback.
 REFUSED_TIMEOUT_MS = 1500
@@ -507,6 +512,99 @@ def test_the_services_work_under_the_shipped_access_control(pki: Pki, passwords:
              what="the fuser's config applied by the segmenter")
 
 
+@pytest.mark.slow
+def test_only_the_bridge_and_the_robots_nodes_use_the_ros2_graph(pki: Pki, passwords: dict[str, str],
+                                                                secure_router: str, sessions: ExitStack) -> None:
+    by_user = {u: join(tls_client(secure_router, pki, u, passwords[u]), sessions) for u in USERS}
+    robot_side = join(tls_client(secure_router, pki, "rosnode", passwords["rosnode"]), sessions)
+    got = Collector(robot_side, "0/**")
+    outsider = Collector(join(tls_client(secure_router, pki, "observer", passwords["observer"]), sessions), "0/**")
+    path_proven(by_user["ros2"], ROS_KEY, got, "the bridge's put at the robot's node")
+    for user, s in by_user.items():  # denied first, as in test_each_user_publishes_only_its_own_keys
+        if user not in MAY_PUBLISH_ROS:
+            s.put(ROS_KEY, f"{user}:ros".encode())
+    for user in sorted(MAY_PUBLISH_ROS):
+        by_user[user].put(ROS_KEY, f"{user}:ros".encode())
+    expected = {f"{u}:ros".encode() for u in MAY_PUBLISH_ROS}
+    wait_for(lambda: expected <= got.payloads(), 20.0, what="the bridge's and the node's ROS 2 samples")
+    time.sleep(DENIED_WINDOW_S)  # see test_each_user_publishes_only_its_own_keys
+    assert got.payloads() - expected - {p for p in got.payloads() if p.startswith(b"control-")} == set()
+    assert outsider.got() == [], "the ROS 2 graph reached a user outside it"
+
+    token = "@ros2_lv/0/aa/0/1/MS/%/%/node/%velodyne_points/sensor_msgs::msg::dds_::PointCloud2_/x/::,10:,:,:,,"
+    forged = token.replace("/MS/", "/MP/")
+    sessions.callback(by_user["observer"].liveliness().declare_token(forged).undeclare)
+    sessions.callback(by_user["ros2"].liveliness().declare_token(token).undeclare)
+
+    def tokens() -> set[str]:
+        return {str(r.ok.key_expr) for r in robot_side.liveliness().get("@ros2_lv/0/**", timeout=1.0) if r.ok}
+
+    wait_for(lambda: token in tokens(), 20.0, what="the bridge's MS token at the robot's node")
+    assert forged not in tokens()
+
+
+@pytest.mark.slow
+def test_the_ros2_bridge_works_under_the_shipped_access_control(pki: Pki, passwords: dict[str, str],
+                                                                secure_router: str, sessions: ExitStack,
+                                                                tmp_path: Path) -> None:
+    """The robot's nodes (user rosnode, rmw_zenoh keys and attachments) feed the bridge (user ros2), whose
+    cloud the mapper and fuser map; the costmap comes back to a late TRANSIENT_LOCAL subscriber on the
+    robot's side; the bridge's health and token reach the observer."""
+    pytest.importorskip("rosbags", reason="the ROS 2 bridge needs rosbags (pip install 'tta[ros2]')")
+    import numpy as np
+    import zenoh.ext as zx
+
+    import tests.integration.test_ros2_bridge as rb
+    from common import keys
+    from common.messages import GridMap, decode
+    from common.ros2.gridmaps import decode_occupancy_grid
+    from common.transport import alive_keys
+    from services.fuser.service import Fuser
+    from services.fuser.settings import FuserParams, FuserSettings
+    from services.mapper.service import Mapper
+    from services.mapper.settings import MapperSettings
+    from services.ros2.service import Ros2Bridge
+    from services.ros2.settings import Ros2Params, Ros2Settings, Topics
+
+    z = {u: tls_client(secure_router, pki, u, passwords[u]) for u in USERS}
+    fuser = Fuser(join(z["fuser"], sessions), FuserSettings(zenoh=z["fuser"], health_period_s=0.2, http={"port": 0},
+                                                            fuser=FuserParams(state_path=tmp_path / "t.json")))
+    mapper = Mapper(join(z["mapper"], sessions), MapperSettings(zenoh=z["mapper"], health_period_s=0.2))
+    params = Ros2Params(tf_wait_s=2.0, topics=Topics(cameras=[]))
+    bridge = Ros2Bridge(join(z["ros2"], sessions), Ros2Settings(zenoh=z["ros2"], health_period_s=0.2,
+                                                                stale_after_s=30.0, ros2=params))
+    robot = rb.Robot(join(z["rosnode"], sessions), params)
+    t0 = time.time_ns()
+    robot.latch("/tf_static", rb.TF, robot.tf(t0, "base_link", "velodyne", np.eye(4), (0.0, 0.0, 0.0, 1.0)))
+    for svc in (fuser, mapper, bridge):
+        svc.start()
+        sessions.callback(svc.stop)
+    observer = join(z["observer"], sessions)
+    fused = Collector(observer, keys.map_key(ROBOT, "fused"))
+    wait_for(lambda: bridge.counters.get("tf_transforms") == 1, 20.0, what="/tf_static from the robot's cache")
+    robot.matched(("/odom", rb.ODOM), ("/velodyne_points", rb.PC2))
+    robot.put("/odom", rb.ODOM, robot.odom(t0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0)))
+    wait_for(lambda: bridge.counters.get("published.odometry") == 1, 20.0, what="the robot's odometry through")
+    rng = np.random.default_rng(0)
+    pts = np.c_[rng.uniform(-1, 1, (5000, 2)), np.full(5000, -0.9)].astype(np.float32)  # ground 0.9 m below
+    robot.put("/velodyne_points", rb.PC2, robot.cloud(t0, pts))
+    wait_for(lambda: [m for m in (decode(p, GridMap) for _, p in fused.got()) if np.isfinite(m.layers["elevation"]).any()],
+             30.0, what="a fused map from the robot's scan at the observer")
+    assert bridge.counters.get("rejected") == 0, bridge.counters.snapshot()
+    wait_for(lambda: bridge.counters.get("published.costmap") >= 1, 20.0, what="the costmap out")
+
+    got: list[zenoh.Sample] = []
+    late = zx.declare_advanced_subscriber(robot.session, robot.key("/tta/costmap", "nav_msgs/msg/OccupancyGrid"),
+                                          got.append, history=zx.HistoryConfig(detect_late_publishers=True))
+    sessions.callback(late.undeclare)
+    wait_for(lambda: got, 20.0, what="the latched costmap at the robot's late subscriber")
+    occ = decode_occupancy_grid(got[0].payload.to_bytes(), params.distro)
+    assert ((occ.values >= 0) & (occ.values <= 100)).any() and occ.frame_id == "odom"
+    wait_for(lambda: keys.alive(ROBOT, "ros2") in alive_keys(observer, keys.all_alive(ROBOT)), 20.0,
+             what="the bridge's liveliness token at the observer")
+    wait_for(lambda: get_bytes(observer, keys.health(ROBOT, "ros2")), 20.0, what="the bridge's health reply")
+
+
 # ---------------------------------------------------------------------------------------------- tta router
 
 
@@ -581,13 +679,13 @@ def test_compose_override_wires_each_service_to_its_own_user(tmp_path: Path) -> 
     secrets_dir = tmp_path / "secrets"
     secrets_dir.mkdir()
     for name in ("ca.pem", "router.pem", "router.key", "zenoh-users.txt", "fuser.password", "mapper.password",
-                 "segmenter.password"):
+                 "segmenter.password", "ros2.password"):
         (secrets_dir / name).write_text("")
     (tmp_path / "empty.env").write_text("")
     env = {k: v for k, v in os.environ.items() if not k.startswith(("COMPOSE_", "TTA_", "DOCKER_"))}
     env.update(TTA_API_TOKEN="t", TTA_SECRETS_DIR=str(secrets_dir))
     res = subprocess.run([str(binary), "--project-directory", str(REPO), "-f", str(REPO / "docker-compose.yml"),
-                          "-f", str(COMPOSE_OVERRIDE), "--env-file", str(tmp_path / "empty.env"), "config",
+                          "-f", str(COMPOSE_OVERRIDE), "--env-file", str(tmp_path / "empty.env"), "--profile", "ros2", "config",
                           "--format", "json"], cwd=REPO, env=env, capture_output=True, text=True, timeout=60,
                          check=False)
     assert res.returncode == 0, res.stderr
@@ -601,7 +699,7 @@ def test_compose_override_wires_each_service_to_its_own_user(tmp_path: Path) -> 
         assert tls[f] in mounted, f"{f} {tls[f]} is not mounted into the router"
     assert json.loads(zenoh.Config.from_file(str(EXAMPLE)).get_json("transport/auth/usrpwd/dictionary_file")) in mounted
     subjects = json.loads(zenoh.Config.from_file(str(EXAMPLE)).get_json("access_control/subjects"))
-    for name in ("fuser", "mapper", "segmenter"):
+    for name in ("fuser", "mapper", "segmenter", "ros2"):
         e = d["services"][name]["environment"]
         assert json.loads(e["TTA_ZENOH__CONNECT"]) == ["tls/zenoh:7447"] and e["TTA_ZENOH__USER"] == name
         assert {s["target"] for s in d["services"][name]["secrets"]} == {e["TTA_ZENOH__TLS_ROOT_CA"],
