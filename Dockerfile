@@ -1,9 +1,9 @@
 # syntax=docker/dockerfile:1
-# One image for the services (and the optional ROS 2 bridge); the container's command picks one:
+# One image for the services (and the optional ROS 2 and Foxglove bridges); the container's command picks one:
 #   docker run --rm tta services.segmenter      (see docker-compose.yml)
 ARG PYTHON_IMAGE=python:3.11-slim
 
-# --- build: wheels for the package, its run-time dependencies and the ros2 extra (no test extra) -
+# --- build: wheels for the package, its run-time dependencies, the ros2 and foxglove extras ----
 FROM ${PYTHON_IMAGE} AS build
 ENV PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1
 WORKDIR /src
@@ -11,7 +11,7 @@ COPY pyproject.toml README.md ./
 COPY common ./common
 COPY services ./services
 COPY tta ./tta
-RUN pip wheel --wheel-dir /wheels ".[ros2]"
+RUN pip wheel --wheel-dir /wheels ".[ros2,foxglove]"
 
 # --- run ----------------------------------------------------------------------------------------
 FROM ${PYTHON_IMAGE}
@@ -20,7 +20,7 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1
 RUN --mount=type=bind,from=build,source=/wheels,target=/wheels \
-    pip install --no-index --find-links /wheels "tta[ros2]"
+    pip install --no-index --find-links /wheels "tta[ros2,foxglove]"
 RUN useradd --system --uid 10001 --user-group --home-dir /var/lib/tta --shell /usr/sbin/nologin tta \
     && mkdir -p /var/lib/tta /etc/tta /opt/tta/models \
     && chown tta:tta /var/lib/tta
