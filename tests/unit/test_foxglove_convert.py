@@ -138,3 +138,34 @@ def test_health_becomes_a_log_line_with_its_level() -> None:
     log = fx.health_log(h)
     assert log.level == Log.WARNING and log.name == "tta.mapper"
     assert log.message == "mapper: degraded (no lidar); lidar/front=stale"
+
+
+# ---------------------------------------------------------------------------------------------- the view
+
+
+def test_view_maps_keys_to_topics_frames_and_health_changes() -> None:
+    from common.foxglove.view import HEALTH_TOPIC, TF_TOPIC, View, schema_class, topic_of
+    from common.geometry import translation
+    from common.messages import Odometry
+
+    v = View(max_points=10, layers=("t_fused",))
+    out = v.add("tta/robot/map/fused", marker_map())
+    assert [t for t, _ in out] == ["/tta/map/fused"] and [f.name for f in out[0][1].fields] == ["t_fused"]
+    pc = PointCloud(stamp_ns=5, frame_id="velodyne", sensor="front", kind="lidar",
+                    points=np.zeros((50, 3), np.float32), T_odom_sensor=translation(1.0, 2.0, 1.5))
+    assert [t for t, _ in v.add("tta/robot/sensor/lidar/front", pc)] == ["/tta/sensor/lidar/front"]  # no odom yet
+    odo = v.add("tta/robot/odom", Odometry(stamp_ns=4, frame_id="odom", T_odom_base=translation(1.0, 2.0, 0.0)))
+    assert odo[0][0] == TF_TOPIC and odo[0][1].transforms[0].child_frame_id == "base"
+    first = v.add("tta/robot/sensor/lidar/front", pc)
+    assert [t for t, _ in first] == [TF_TOPIC, "/tta/sensor/lidar/front"]
+    ext = first[0][1].transforms[0]
+    assert (ext.parent_frame_id, ext.child_frame_id) == ("base", "velodyne") and math.isclose(ext.translation.z, 1.5)
+    assert [t for t, _ in v.add("tta/robot/sensor/lidar/front", pc)] == ["/tta/sensor/lidar/front"]  # unchanged
+    h = Health(stamp_ns=3, frame_id="", service="mapper", status="ok", sensors={}, counters={"a": 1},
+               config_version=1)
+    assert [t for t, _ in v.add("tta/robot/health/mapper", h)] == [HEALTH_TOPIC]
+    assert v.add("tta/robot/health/mapper", h) == []  # only on change
+    assert topic_of("tta/robot/semantic/front") == "/tta/semantic/front"
+    assert schema_class("/tta/map/elevation").DESCRIPTOR.full_name == "foxglove.Grid"
+    with pytest.raises(ValueError):
+        topic_of("other/robot/x")
