@@ -62,6 +62,11 @@ def map_key(robot: str, name: str) -> str:
     return f"{root(robot)}/map/{name}"
 
 
+def map_preview(robot: str, name: str) -> str:
+    """``map/<name>/preview``: the map quantised and compressed for remote links (MapPreview)."""
+    return f"{map_key(robot, name)}/preview"
+
+
 def config(robot: str) -> str:
     return f"{root(robot)}/config"
 

@@ -169,6 +169,25 @@ class GridMap(Message):
 
 
 @dataclass(frozen=True, eq=False)
+class MapPreview(Message):
+    """A map quantised and compressed for a narrow link (``map/<name>/preview``, docs/wire-format.md):
+    the grid of a GridMap, and per layer ``{"q": quantisation, "data": zlib bytes}``; common/preview.py
+    makes and expands it."""
+
+    SCHEMA: ClassVar[str] = "MapPreview"
+    stamp_ns: int
+    frame_id: str
+    map: str = _val("str", "elevation", "fused")
+    resolution: float = _val("float")
+    origin: tuple[float, float] = _val("xy")
+    shape: tuple[int, int] = _val("shape2")
+    robot_xy: tuple[float, float] = _val("xy")
+    seq: int = _val("int")
+    codec: str = _val("str", "zlib")
+    layers: dict[str, dict[str, Any]] = _val("packed")
+
+
+@dataclass(frozen=True, eq=False)
 class Health(Message):
     """A service's health. ``info`` is this project's extension: small scalars (tier, density, ...)."""
 
@@ -198,7 +217,8 @@ class Config(Message):
 M = TypeVar("M", bound=Message)
 
 MESSAGE_TYPES: dict[str, type[Message]] = {
-    t.SCHEMA: t for t in (PointCloud, Image, StereoPair, Odometry, SemanticImage, GridMap, Health, Config)
+    t.SCHEMA: t for t in (PointCloud, Image, StereoPair, Odometry, SemanticImage, GridMap, MapPreview, Health,
+                          Config)
 }
 
 
@@ -272,7 +292,7 @@ def _decode_scalar(name: str, spec: ScalarSpec, v: Any) -> Any:
                 or not all(math.isfinite(x) for x in v) or (k == "shape2" and min(v) < 1)):
             raise DecodeError(name, "[x, y] finite" if k == "xy" else "[nx, ny] positive ints", v, "type")
         return (float(v[0]), float(v[1])) if k == "xy" else (int(v[0]), int(v[1]))
-    if k in ("dict", "layers", "counters", "sensors", "info"):
+    if k in ("dict", "layers", "counters", "sensors", "info", "packed"):
         if not isinstance(v, dict) or not all(isinstance(key, str) for key in v):
             raise DecodeError(name, "map with string keys", type(v).__name__, "type")
         bad = next((key for key, x in v.items() if not _VALUE_CHECKS.get(k, _anything)(x)), None)
@@ -305,9 +325,20 @@ def _is_info_value(x: object) -> bool:
     return isinstance(x, dict) and all(isinstance(a, str) and _is_int64(b) for a, b in x.items())
 
 
-#: Value checks of the typed maps of Health (counters, sensor states, info scalars).
-_VALUE_CHECKS = {"counters": _is_int64, "sensors": _is_sensor_state, "info": _is_info_value}
+#: Quantisations of a MapPreview layer (common/preview.py).
+PREVIEW_QUANTS = ("unit8", "u8", "u16", "f16")
+
+
+def _is_packed_layer(x: object) -> bool:
+    return (isinstance(x, dict) and set(x) == {"q", "data"} and x["q"] in PREVIEW_QUANTS
+            and isinstance(x["data"], bytes))
+
+
+#: Value checks of the typed maps of Health (counters, sensor states, info scalars) and MapPreview.
+_VALUE_CHECKS = {"counters": _is_int64, "sensors": _is_sensor_state, "info": _is_info_value,
+                 "packed": _is_packed_layer}
 _VALUE_WANTED = {"counters": "int64", "sensors": "{age_s: finite number | null, state: ok | stale}",
+                 "packed": f"{{q: {' | '.join(PREVIEW_QUANTS)}, data: bytes}}",
                  "info": "str, finite number, bool, null or {str: int}"}
 
 

@@ -13,7 +13,9 @@ from pydantic import ValidationError
 
 from common import keys
 from common.errors import InvalidInput
+from common.gridmap import MapQuery, parse_query, select
 from common.messages import Config, GridMap, Health, SemanticImage, decode, encode
+from common.preview import make_preview
 from common.settings import Tunables
 from common.transport import MSGPACK, LatestInbox, Received, publisher, queryable
 from services.fuser.config_store import ConfigStore
@@ -55,6 +57,9 @@ class Fuser(Service):
         self.fused_pub = publisher(session, keys.map_key(r, "fused"))
         self.config_pub = publisher(session, keys.config(r), drop=False)
         self.fused_q = queryable(session, keys.map_key(r, "fused"), self.fused.reply)
+        self.preview_pub = publisher(session, keys.map_preview(r, "fused"))
+        self.preview_q = queryable(session, keys.map_preview(r, "fused"), self.preview_reply)
+        self._preview_s = -float("inf")
         self.config_q = queryable(session, keys.config(r), lambda p: (self.config_payload(), MSGPACK))
         self.fusion = Fusion(settings.stale_after_s)
         self._config_lock = threading.Lock()
@@ -138,9 +143,29 @@ class Fuser(Service):
         elev = self.elevation.get()
         assert elev is not None
         t, v = self.store.current()
-        self.fused_pub.put(self.fused.set(self.fusion.fuse(elev, t, now)))
+        fused = self.fusion.fuse(elev, t, now)
+        self.fused_pub.put(self.fused.set(fused))
         self.counters.inc("published")
         self.info["fused_config_version"] = v
+        rate = self.fs.fuser.preview_rate_hz
+        if rate > 0 and now - self._preview_s >= 1.0 / rate:
+            self._preview_s = now
+            self.preview_pub.put(encode(make_preview(fused, "fused", self.fs.fuser.preview_layers)))
+            self.counters.inc("published.preview")
+
+    def preview_reply(self, params: dict[str, str]) -> tuple[bytes, zenoh.Encoding] | None:
+        """The latest fused map as a MapPreview: the published layers, or ``layers=a,b``; ``bbox=`` crops.
+
+        :raises ValueError: a bad selector, or ``format`` other than msgpack (the queryable's error reply).
+        """
+        q = parse_query(params)
+        if q.format != "msgpack":
+            raise ValueError("a preview is msgpack only")
+        now = self.fused.current()
+        if now is None:
+            return None
+        m = select(now[0], MapQuery(q.layers or tuple(self.fs.fuser.preview_layers), q.bbox))
+        return encode(make_preview(m, "fused", None)), MSGPACK
 
     # --- health ---------------------------------------------------------------------------------
     def status(self) -> tuple[Status, str]:
@@ -187,7 +212,8 @@ class Fuser(Service):
         super().stop()
         for inbox in (self.elev_in, self.sem_in, self.health_in):
             inbox.close()
-        for q in (self.fused_q, self.config_q):
+        for q in (self.fused_q, self.config_q, self.preview_q):
             q.undeclare()
         self.fused_pub.undeclare()
+        self.preview_pub.undeclare()
         self.config_pub.undeclare()

@@ -9,6 +9,7 @@ from common.messages import (
     GridMap,
     Health,
     Image,
+    MapPreview,
     Message,
     Odometry,
     PointCloud,
@@ -53,6 +54,15 @@ def examples() -> dict[str, Message]:
                                        latency_ms=3.5, confidence=np.abs(_ramp((6, 8), 1.0, 'float32'))),
         "GridMap": GridMap(stamp_ns=STAMP, frame_id="odom", resolution=0.05, origin=(-0.1, -0.2), shape=(4, 5),
                            robot_xy=(0.0, 0.0), seq=42, layers={"elevation": elev, "variance": np.abs(elev) / 10}),
+        # Layer bytes as zlib wrote them (literal: golden bytes must not depend on the zlib build):
+        # t_fused = |ramp| and elevation = ramp * 0.1 of the GridMap example, NaN at [0, 0].
+        "MapPreview": MapPreview(stamp_ns=STAMP, frame_id="odom", map="fused", resolution=0.05, origin=(-0.1, -0.2),
+                                 shape=(4, 5), robot_xy=(0.0, 0.0), seq=42, codec="zlib", layers={
+                                     "t_fused": {"q": "unit8", "data": bytes.fromhex(
+                                         "78dafbffc7f175dde94d736fa57e51fb27f33dfafed49d4700917e0d76")},
+                                     "elevation": {"q": "f16", "data": bytes.fromhex(
+                                         "78da012800d7ff007e592e8ba6edad532a1c2d7baceaab802d142927aea1a3662e90a138ae"
+                                         "9928a12d7faba9acf32c6054122e")}}),
         "Health": Health(stamp_ns=STAMP, frame_id="", service="mapper", status="degraded",
                          sensors={"lidar/front": {"age_s": 0.7, "state": "stale"}},
                          counters={"received": 10, "rejected": 1}, config_version=3, detail="stale: lidar/front",

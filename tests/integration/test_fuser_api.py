@@ -138,6 +138,52 @@ def test_map_selectors_over_rest_and_zenoh(api: TestClient, pub: Callable[[str, 
     assert api.get("/maps/elevation").status_code == 200
 
 
+def test_preview_stream_is_rate_bounded_and_expands_to_the_fused_map(
+        settings: FuserSettings, pub: Callable[[str, bytes], None], client: Callable[[], zenoh.Session]) -> None:
+    """map/fused/preview at no more than its rate however fast the maps come; each one expands to a
+    fused map the fuser published, within the quantisation; a get takes other layers and a bbox."""
+    from common.messages import MapPreview
+    from common.preview import expand
+
+    settings = settings.model_copy(update={"fuser": settings.fuser.model_copy(
+        update={"preview_rate_hz": 2.0, "preview_layers": [L.T_FUSED, L.ELEVATION, L.CLASS_ID]})})
+    s = client()
+    previews: list[tuple[float, bytes]] = []
+    sub = s.declare_subscriber(keys.map_preview("robot", "fused"),
+                               lambda x: previews.append((time.monotonic(), x.payload.to_bytes())))
+    fused_maps: dict[int, GridMap] = {}
+    sub2 = s.declare_subscriber(keys.map_key("robot", "fused"),
+                                lambda x: fused_maps.setdefault(decode(x.payload.to_bytes(), GridMap).stamp_ns,
+                                                                decode(x.payload.to_bytes(), GridMap)))
+    with TestClient(build_app(settings)) as api:
+        feed_elevation(api, pub)
+        t0, seq = time.monotonic(), 100
+        while time.monotonic() - t0 < 3.0 or len(previews) < 3:  # maps far faster than 2 Hz
+            seq += 1
+            pub(keys.map_key("robot", "elevation"), encode(elevation_map(seq)))
+            time.sleep(0.02)
+            assert time.monotonic() - t0 < 60, "no previews"
+        sent = api.get("/health").json()["services"]["fuser"]["counters"]
+        gaps = np.diff([t for t, _ in previews])
+        # The fuser's own clock spaces them >= 0.5 s; arrival may bunch by the transport's jitter only.
+        assert sent["published"] > 4 * sent["published.preview"] and np.median(gaps) >= 0.4, (sent, gaps)
+        p = decode(previews[-1][1], MapPreview)
+        assert set(p.layers) == {L.T_FUSED, L.ELEVATION, L.CLASS_ID}
+        m = wait_for(lambda: fused_maps.get(p.stamp_ns), 10.0, what="the fused map of the preview's stamp")
+        back = expand(p)
+        ok = np.isfinite(m.layers[L.T_FUSED])
+        np.testing.assert_array_equal(np.isfinite(back.layers[L.T_FUSED]), ok)
+        assert np.abs(back.layers[L.T_FUSED][ok] - m.layers[L.T_FUSED][ok]).max() <= 1 / 508 + 1e-7
+        np.testing.assert_array_equal(back.layers[L.CLASS_ID], m.layers[L.CLASS_ID])
+        got = get_bytes(s, keys.map_preview("robot", "fused") + "?layers=t_geometric;bbox=-0.5,-0.5,0.5,0.5", 3.0)
+        q = decode(got[0][1], MapPreview)
+        assert list(q.layers) == [L.T_GEOMETRIC] and q.shape == (11, 11)
+        bad = list(s.get(keys.map_preview("robot", "fused") + "?format=png", timeout=3.0))
+        assert bad and bad[0].err is not None
+    sub.undeclare()
+    sub2.undeclare()
+
+
 def test_writes_need_the_token(api: TestClient) -> None:
     v = api.get("/config").json()["version"]
     assert api.patch("/config", json={"fusion": {"mode": "min"}}).status_code == 401
