@@ -122,6 +122,31 @@ services:
       <<: *health-timing
       test: ["CMD", "python", "-c", "import sys, urllib.request; sys.exit(0 if urllib.request.urlopen('http://127.0.0.1:8083/livez', timeout=2).status == 200 else 1)"]
 
+  foxglove:
+    # optional, for Foxglove (app or desktop): docker compose --profile foxglove up -d (docs/foxglove.md), then
+    # connect Foxglove to ws://<vehicle>:8765. Parameters are read-only unless TTA_FOXGLOVE_REST_TOKEN is set
+    # (the fuser's REST token: parameter sets are forwarded to the fuser as PATCH /config).
+    <<: *tta-service
+    profiles: ["foxglove"]
+    command: ["services.foxglove"]
+    ports:
+      - "8765:8765"
+    environment:
+      <<: *tta-env
+      TTA_HTTP__PORT: "8084"
+      TTA_FOXGLOVE__HOST: "0.0.0.0"
+      TTA_FOXGLOVE__PORT: "8765"
+      TTA_FOXGLOVE__FUSER_URL: "http://fuser:8080"
+      TTA_FOXGLOVE__REST_TOKEN: ${TTA_FOXGLOVE_REST_TOKEN:-}
+    depends_on:
+      zenoh:
+        condition: service_started
+      fuser:
+        condition: service_healthy
+    healthcheck:
+      <<: *health-timing
+      test: ["CMD", "python", "-c", "import sys, urllib.request; sys.exit(0 if urllib.request.urlopen('http://127.0.0.1:8084/livez', timeout=2).status == 200 else 1)"]
+
   autoheal:
     # restarts the containers labelled autoheal=true whose healthcheck fails (Docker itself does not)
     image: willfarrell/autoheal:${AUTOHEAL_IMAGE_TAG:-1.2.0}

@@ -18,8 +18,9 @@ _CHUNK = re.compile(CHUNK_PATTERN)
 
 #: Services that publish health and hold a liveliness token.
 SERVICES: Final = ("segmenter", "mapper", "fuser")
-#: Services a deployment may add (``tta up --ros2``): their health is accepted and listed once heard from.
-OPTIONAL_SERVICES: Final = ("ros2",)
+#: Services a deployment may add (``tta up --ros2``, ``--foxglove``): their health is accepted and listed once
+#: heard from.
+OPTIONAL_SERVICES: Final = ("ros2", "foxglove")
 #: Map names served on ``map/<name>``.
 MAPS: Final = ("elevation", "fused")
 

@@ -27,7 +27,8 @@ from common import layers as L
 from common.errors import DecodeError
 from common.messages import GridMap, MapPreview
 
-_DTYPE: dict[str, np.dtype[Any]] = {"unit8": np.dtype("u1"), "u8": np.dtype("u1"), "u16": np.dtype("<u2"), "f16": np.dtype("<f2")}
+_DTYPE: dict[str, np.dtype[Any]] = {"unit8": np.dtype("u1"), "u8": np.dtype("u1"), "u16": np.dtype("<u2"),
+                                    "f16": np.dtype("<f2")}
 _UNIT = frozenset({L.T_SLOPE, L.T_STEP, L.T_ROUGHNESS, L.T_GEOMETRIC, L.T_GEOMETRIC_LOWER, L.T_APPEARANCE,
                    L.T_FUSED, L.CLASS_CONFIDENCE})
 NAN_U8 = 255

@@ -114,6 +114,7 @@ class LatestInbox:
     """
 
     def __init__(self, session: zenoh.Session, keyexpr: str, wake: threading.Event | None = None) -> None:
+        self.keyexpr = keyexpr
         self._cond = threading.Condition()
         self._wake = wake
         self._latest: dict[str, Received] = {}

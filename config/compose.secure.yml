@@ -6,8 +6,8 @@
 #
 # TTA_SECRETS_DIR (outside this repository) holds ca.pem, router.pem, router.key (the router's
 # certificate must name "zenoh" and 127.0.0.1), zenoh-users.txt (user:password lines) and one
-# password file per service: fuser.password, mapper.password, segmenter.password, and ros2.password
-# for the ROS 2 bridge (--profile ros2; an empty file when it is not used).
+# password file per service: fuser.password, mapper.password, segmenter.password, and ros2.password /
+# foxglove.password for the optional bridges (--profile ros2 / foxglove; empty files when not used).
 # Sensor drivers on the host then join on tls/127.0.0.1:7447 with the CA and a user of their own; the
 # robot's ROS 2 nodes with the user rosnode (docs/ros2.md, "Behind the secure router").
 
@@ -53,6 +53,13 @@ services:
       TTA_ZENOH__PASSWORD_FILE: /run/secrets/zenoh-ros2
     secrets: [zenoh-ca, zenoh-ros2]
 
+  foxglove:
+    environment:
+      <<: *tta-secure-env
+      TTA_ZENOH__USER: foxglove
+      TTA_ZENOH__PASSWORD_FILE: /run/secrets/zenoh-foxglove
+    secrets: [zenoh-ca, zenoh-foxglove]
+
 secrets:
   zenoh-ca:
     file: ${TTA_SECRETS_DIR}/ca.pem
@@ -64,3 +71,5 @@ secrets:
     file: ${TTA_SECRETS_DIR}/segmenter.password
   zenoh-ros2:
     file: ${TTA_SECRETS_DIR}/ros2.password
+  zenoh-foxglove:
+    file: ${TTA_SECRETS_DIR}/foxglove.password

@@ -1,4 +1,5 @@
-"""``tta replay BAG...``: play recorded ROS bags onto our keys through the ROS 2 bridge's own conversion.
+"""``tta replay BAG...``: play recorded ROS bags onto our keys through the ROS 2 bridge's own conversion;
+``tta replay FILE.mcap``: play a ``tta record`` file back onto its keys.
 
 ROS 1 (``.bag``) and ROS 2 (``.db3`` or ``.mcap`` files, rosbag2 folders) bags are read with
 ``rosbags.highlevel.AnyReader``; ROS 1 messages are migrated to ROS 2 CDR (rosbags' converter, the one
@@ -16,6 +17,12 @@ are skipped (counted, listed once at the end); a bad message is counted by reaso
 another message type on a configured topic; ``ros1``: a ROS 1 message that does not convert). Each pass
 of ``--loop`` starts with a fresh TF tree, filled again from the bag; ``--start`` skips bag time but not
 the /tf_static before it.
+
+A ``tta record`` MCAP file (msgpack channels with ``tta/`` schemas; docs/recording.md) plays without
+conversion: every raw channel's payloads onto its key (``--robot``: renamed to ``tta/<robot>/``;
+``--keys``: only these key expressions), at the pace of the log times (the messages' stamps) divided
+by ``--rate``; its Foxglove channels are skipped. A file of a killed recorder plays up to its last
+complete chunk.
 """
 
 from __future__ import annotations
@@ -325,14 +332,91 @@ def play(bag_paths: Sequence[Path], p: Ros2Params, robot: str, publish: Publish,
     return stats
 
 
+# --- our own recordings (tta record) -------------------------------------------------------------
+
+
+def renamed(key: str, robot: str | None) -> str:
+    """``tta/<recorded robot>/<rest>`` -> ``tta/<robot>/<rest>`` (``robot`` None: unchanged).
+
+    :raises ValueError: for a key outside ``tta/<robot>/``.
+    """
+    parts = key.split("/", 2)
+    if len(parts) < 3 or parts[0] != keys.PREFIX:
+        raise ValueError(f"{key!r} is not a tta/<robot>/... key")
+    return key if robot is None else f"{keys.root(robot)}/{parts[2]}"
+
+
+def play_recording(path: Path, publish: Callable[[str, bytes], None], *, robot: str | None = None,
+                   rate: float = 1.0, loop: bool = False, passes: int | None = None,
+                   select: Callable[[str], bool] | None = None, start_s: float = 0.0,
+                   duration_s: float | None = None, sleep: Callable[[float], None] = time.sleep,
+                   clock: Callable[[], float] = time.monotonic, stats: Stats | None = None) -> Stats:
+    """Play a ``tta record`` file: each msgpack channel's payloads, unchanged, onto its key (renamed to
+    ``robot``), in log-time order at the recorded pace divided by ``rate``; the Foxglove (protobuf)
+    channels and the keys ``select`` refuses are skipped (counted by topic). ``publish(key, payload)``.
+    A file cut short by a killed recorder plays up to its last complete chunk."""
+    from tools.record import MSGPACK, SCHEMA_PREFIX, read_messages
+
+    stats = stats if stats is not None else Stats()
+    stamps: list[int] = []
+    first: int | None = None
+    span = 0
+    k = 0
+    t0 = clock()
+    while True:
+        for r in read_messages(path):
+            ours = r.encoding == MSGPACK and (r.schema.startswith(SCHEMA_PREFIX) or not r.schema)
+            if not ours or (select is not None and not select(r.topic)):
+                if k == 0:
+                    stats.skipped[r.topic] += 1
+                continue
+            if first is None:
+                first = r.log_time_ns + int(start_s * 1e9)
+            if r.log_time_ns < first or (duration_s is not None and r.log_time_ns > first + duration_s * 1e9):
+                continue
+            if k == 0:
+                stamps.append(r.log_time_ns)
+            stats.read += 1
+            try:
+                key = renamed(r.topic, robot)
+            except ValueError:
+                stats.rejected["key"] += 1
+                continue
+            wait = t0 + send_offset(r.log_time_ns, first, rate, k, span) - clock()
+            if wait > 0:
+                sleep(wait)
+            publish(key, r.data)
+            stats.published[r.schema.removeprefix(SCHEMA_PREFIX) or "unknown"] += 1
+        if k == 0:
+            span = loop_span_ns(stamps)
+        k += 1
+        if not loop or (passes is not None and k >= passes) or not stamps:
+            break
+    return stats
+
+
+def _is_recording(path: Path) -> bool:
+    if path.suffix != ".mcap" or not path.is_file() or _bag_path(path) != path:
+        return False
+    try:
+        from tools.record import is_recording
+    except ImportError:  # no mcap: it can only be a rosbag2 file
+        return False
+    return is_recording(path)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="tta replay", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("bags", nargs="+", type=Path, metavar="BAG", help=".bag, .db3, .mcap or a rosbag2 folder")
+    ap.add_argument("bags", nargs="+", type=Path, metavar="BAG",
+                    help=".bag, .db3, .mcap or a rosbag2 folder; or one MCAP file of tta record")
     ap.add_argument("--rate", type=float, default=1.0, help="playback speed factor (0: as fast as possible)")
     ap.add_argument("--fast", action="store_true", help="as fast as possible (same as --rate 0)")
     ap.add_argument("--loop", action="store_true", help="repeat until interrupted")
-    ap.add_argument("--robot", help="robot name, the key prefix tta/<robot>/ (default TTA_ROBOT or 'robot')")
+    ap.add_argument("--robot", help="robot name, the key prefix tta/<robot>/ (default TTA_ROBOT or 'robot'; "
+                    "a tta record file: the recorded keys unless given)")
+    ap.add_argument("--keys", nargs="+", metavar="KEYEXPR",
+                    help="a tta record file: play only the recorded keys these key expressions include")
     ap.add_argument("--router", help="Zenoh router endpoint to connect to (default TTA_ZENOH__CONNECT)")
     ap.add_argument("--start", type=float, default=0.0, metavar="S", help="skip the first S seconds of the bag")
     ap.add_argument("--duration", type=float, metavar="S", help="play only S seconds")
@@ -362,17 +446,38 @@ def main(argv: Sequence[str] | None = None) -> int:
             pub = pubs[key] = publisher(session, key, drop=False)
         pub.put(encode(msg))
 
+    raw_pubs: dict[str, Any] = {}
+
+    def publish_raw(key: str, payload: bytes) -> None:
+        pub = raw_pubs.get(key)
+        if pub is None:
+            pub = raw_pubs[key] = publisher(session, key, drop=False)
+        pub.put(payload)
+
+    select = None
+    if a.keys:
+        import zenoh
+
+        exprs = [zenoh.KeyExpr(e) for e in a.keys]
+
+        def select(key: str) -> bool:
+            return any(e.includes(zenoh.KeyExpr(key)) for e in exprs)
+
     stats = Stats()
     try:
-        play(a.bags, settings.ros2, robot, publish, rate=0.0 if a.fast else a.rate, loop=a.loop,
-             start_s=a.start, duration_s=a.duration, limits=settings.limits, stats=stats)
+        if len(a.bags) == 1 and _is_recording(a.bags[0]):
+            play_recording(a.bags[0], publish_raw, robot=a.robot, rate=0.0 if a.fast else a.rate, loop=a.loop,
+                           select=select, start_s=a.start, duration_s=a.duration, stats=stats)
+        else:
+            play(a.bags, settings.ros2, robot, publish, rate=0.0 if a.fast else a.rate, loop=a.loop,
+                 start_s=a.start, duration_s=a.duration, limits=settings.limits, stats=stats)
     except TerrainError as e:
         sys.stderr.write(f"tta replay: {e}\n")
         return 1
     except KeyboardInterrupt:
         pass
     finally:
-        for pub in pubs.values():
+        for pub in [*pubs.values(), *raw_pubs.values()]:
             pub.undeclare()
         session.close()
     sys.stdout.write(stats.summary() + "\n")

@@ -74,6 +74,13 @@ def build_children(a: argparse.Namespace, token: str) -> list[Child]:
     if getattr(a, "ros2", False):
         children.append(Child("ros2", [py, "-m", "services.ros2"], {**common, "TTA_HTTP__PORT": str(api_port + 3)},
                               live_url=livez(api_port + 3)))
+    if getattr(a, "foxglove", None):
+        fx_host, fx_port = a.foxglove
+        children.append(Child("foxglove", [py, "-m", "services.foxglove"],
+                              {**common, "TTA_HTTP__PORT": str(api_port + 4), "TTA_FOXGLOVE__HOST": fx_host,
+                               "TTA_FOXGLOVE__PORT": str(fx_port),
+                               "TTA_FOXGLOVE__FUSER_URL": f"http://{live_host}:{api_port}"},
+                              live_url=livez(api_port + 4)))
     if not a.no_sim:
         children.append(Child("sim", [py, "-m", "services.sim"], common))
     if getattr(a, "zenoh_credentials", None):
@@ -118,15 +125,21 @@ def parser() -> argparse.ArgumentParser:
     up.add_argument("--no-sim", action="store_true", help="do not start the synthetic sensor source")
     up.add_argument("--ros2", action="store_true",
                     help="also start the ROS 2 bridge (TTA_ROS2__* settings, docs/ros2.md; needs the ros2 extra)")
+    up.add_argument("--foxglove", type=host_port, nargs="?", const=("127.0.0.1", 8765), default=None,
+                    metavar="HOST:PORT", help="also start the Foxglove bridge, its WebSocket server on HOST:PORT "
+                    "(default 127.0.0.1:8765; read-only parameters, TTA_FOXGLOVE__* settings, docs/foxglove.md; "
+                    "needs the foxglove extra)")
     up.add_argument("--robot", default="robot", help="robot name, the key prefix tta/<robot>/")
     up.add_argument("--router", default="tcp/127.0.0.1:7447", help="Zenoh router endpoint to listen on")
     up.add_argument("--api", type=host_port, default=("127.0.0.1", 8080),
-                    help="REST API and dashboard HOST:PORT (mapper, segmenter, ros2 bridge health: PORT+1, +2, +3)")
+                    help="REST API and dashboard HOST:PORT (mapper, segmenter, ros2 and foxglove bridge "
+                         "health: PORT+1, +2, +3, +4)")
     up.add_argument("--config", help="tunables file (JSON or TOML, partial allowed) applied at start")
     up.add_argument("--state-dir", help="where the tunables persist (default ~/.local/state/tta/<robot>)")
     up.add_argument("--zenoh-credentials", metavar="DIR",
-                    help="each child joins Zenoh as its own user (fuser, mapper, segmenter, ros2, sim) with the "
-                         "password in DIR/<user>.password (for a router with access control, docs/security.md)")
+                    help="each child joins Zenoh as its own user (fuser, mapper, segmenter, ros2, foxglove, sim) "
+                         "with the password in DIR/<user>.password (for a router with access control, "
+                         "docs/security.md)")
     up.set_defaults(fn=cmd_up)
     r = sub.add_parser("router", help="run only a Zenoh router")
     r.add_argument("--listen", default="tcp/127.0.0.1:7447")
@@ -139,8 +152,10 @@ def parser() -> argparse.ArgumentParser:
     sub.add_parser("bench", help="speed benchmarks on this machine (tta bench NAME [--quick]: a table + JSON)")
     sub.add_parser("eval", help="accuracy against the simulator's ground truth (see tta eval --help)")
     sub.add_parser("map", help="offline: map recorded point clouds (tta map FILE... -o OUT; see tta map --help)")
-    sub.add_parser("replay", help="play ROS 1/2 bags onto our keys through the ROS 2 bridge's conversion "
-                   "(tta replay BAG... [--rate R] [--loop]; see tta replay --help)")
+    sub.add_parser("replay", help="play ROS 1/2 bags onto our keys through the ROS 2 bridge's conversion, or a "
+                   "tta record MCAP file onto its keys (tta replay FILE... [--rate R] [--loop]; see tta replay --help)")
+    sub.add_parser("record", help="record our keys into an MCAP file, raw msgpack and Foxglove schemas "
+                   "(tta record OUT.mcap [--duration S] [--keys KEYEXPR ...]; see tta record --help)")
     sub.add_parser("segment", help="offline: segment images to colour-coded PNGs (tta segment IMAGE... -o OUTDIR)")
     sub.add_parser("train-segmenter", help="train a segmentation network and export ONNX (needs the train extra)")
     return p
@@ -160,6 +175,9 @@ def _own_parser(verb: str) -> Callable[[list[str]], int] | None:
     if verb == "replay":
         from tools.replay import main as replay_main
         return replay_main
+    if verb == "record":
+        from tools.record import main as record_main
+        return record_main
     if verb == "segment":
         from tools.segmentation.segment import segment_main
         return segment_main

@@ -34,7 +34,7 @@ from tools.launch import free_port
 from tta.router import router_config
 
 EXAMPLE = REPO / "config" / "zenoh-router-secure.json5"
-USERS = ("fuser", "mapper", "segmenter", "sim", "ros2", "rosnode", "observer")
+USERS = ("fuser", "mapper", "segmenter", "sim", "ros2", "rosnode", "foxglove", "observer")
 ROBOT = "robot"
 #: What each user may publish, written from the task's policy (not read from the config under test).
 MAY_PUBLISH: dict[str, set[str]] = {
@@ -44,6 +44,7 @@ MAY_PUBLISH: dict[str, set[str]] = {
     "sim": {"sensor/lidar/front", "sensor/camera/front/image", "odom"},
     "ros2": {"sensor/lidar/front", "sensor/camera/front/image", "odom", "health/ros2"},
     "rosnode": set(),
+    "foxglove": {"health/foxglove"},
     "observer": set(),
 }
 #: Who may publish on the ROS 2 graph (rmw_zenoh keys of domain 0): the bridge and the robot's nodes.
@@ -588,7 +589,8 @@ def test_the_ros2_bridge_works_under_the_shipped_access_control(pki: Pki, passwo
     rng = np.random.default_rng(0)
     pts = np.c_[rng.uniform(-1, 1, (5000, 2)), np.full(5000, -0.9)].astype(np.float32)  # ground 0.9 m below
     robot.put("/velodyne_points", rb.PC2, robot.cloud(t0, pts))
-    wait_for(lambda: [m for m in (decode(p, GridMap) for _, p in fused.got()) if np.isfinite(m.layers["elevation"]).any()],
+    wait_for(lambda: [m for m in (decode(p, GridMap) for _, p in fused.got())
+                      if np.isfinite(m.layers["elevation"]).any()],
              30.0, what="a fused map from the robot's scan at the observer")
     assert bridge.counters.get("rejected") == 0, bridge.counters.snapshot()
     wait_for(lambda: bridge.counters.get("published.costmap") >= 1, 20.0, what="the costmap out")
@@ -679,13 +681,14 @@ def test_compose_override_wires_each_service_to_its_own_user(tmp_path: Path) -> 
     secrets_dir = tmp_path / "secrets"
     secrets_dir.mkdir()
     for name in ("ca.pem", "router.pem", "router.key", "zenoh-users.txt", "fuser.password", "mapper.password",
-                 "segmenter.password", "ros2.password"):
+                 "segmenter.password", "ros2.password", "foxglove.password"):
         (secrets_dir / name).write_text("")
     (tmp_path / "empty.env").write_text("")
     env = {k: v for k, v in os.environ.items() if not k.startswith(("COMPOSE_", "TTA_", "DOCKER_"))}
     env.update(TTA_API_TOKEN="t", TTA_SECRETS_DIR=str(secrets_dir))
     res = subprocess.run([str(binary), "--project-directory", str(REPO), "-f", str(REPO / "docker-compose.yml"),
-                          "-f", str(COMPOSE_OVERRIDE), "--env-file", str(tmp_path / "empty.env"), "--profile", "ros2", "config",
+                          "-f", str(COMPOSE_OVERRIDE), "--env-file", str(tmp_path / "empty.env"), "--profile", "ros2",
+                          "--profile", "foxglove", "config",
                           "--format", "json"], cwd=REPO, env=env, capture_output=True, text=True, timeout=60,
                          check=False)
     assert res.returncode == 0, res.stderr
@@ -699,7 +702,7 @@ def test_compose_override_wires_each_service_to_its_own_user(tmp_path: Path) -> 
         assert tls[f] in mounted, f"{f} {tls[f]} is not mounted into the router"
     assert json.loads(zenoh.Config.from_file(str(EXAMPLE)).get_json("transport/auth/usrpwd/dictionary_file")) in mounted
     subjects = json.loads(zenoh.Config.from_file(str(EXAMPLE)).get_json("access_control/subjects"))
-    for name in ("fuser", "mapper", "segmenter", "ros2"):
+    for name in ("fuser", "mapper", "segmenter", "ros2", "foxglove"):
         e = d["services"][name]["environment"]
         assert json.loads(e["TTA_ZENOH__CONNECT"]) == ["tls/zenoh:7447"] and e["TTA_ZENOH__USER"] == name
         assert {s["target"] for s in d["services"][name]["secrets"]} == {e["TTA_ZENOH__TLS_ROOT_CA"],

@@ -169,3 +169,33 @@ def test_view_maps_keys_to_topics_frames_and_health_changes() -> None:
     assert schema_class("/tta/map/elevation").DESCRIPTOR.full_name == "foxglove.Grid"
     with pytest.raises(ValueError):
         topic_of("other/robot/x")
+
+
+def test_view_converts_only_wanted_topics_and_resends_what_only_changes_rarely() -> None:
+    """The bridge's extensions: ``wanted`` skips the conversion of topics nobody listens to (and does not mark
+    once-sent things as sent), ``resend_s`` repeats unchanged extrinsics and health lines for late joiners."""
+    from common.foxglove.view import HEALTH_TOPIC, TF_TOPIC, View, main_topic
+    from common.geometry import translation
+    from common.messages import Odometry
+
+    v = View(resend_s=1.0)
+    pc = PointCloud(stamp_ns=10, frame_id="velodyne", sensor="front", kind="lidar",
+                    points=np.zeros((5, 3), np.float32), T_odom_sensor=translation(1.0, 2.0, 1.5))
+    odom = Odometry(stamp_ns=9, frame_id="odom", T_odom_base=translation(1.0, 2.0, 0.0))
+    assert v.add("tta/robot/odom", odom, wanted=lambda t: False) == []  # the pose is still taken
+    key = "tta/robot/sensor/lidar/front"
+    assert [t for t, _ in v.add(key, pc, wanted=lambda t: t == TF_TOPIC)] == [TF_TOPIC]  # the cloud not converted
+    assert v.add(key, pc, wanted=lambda t: t == TF_TOPIC) == []  # the extrinsic was sent, unchanged
+    later = PointCloud(stamp_ns=10 + 1_000_000_000, frame_id="velodyne", sensor="front", kind="lidar",
+                       points=pc.points, T_odom_sensor=pc.T_odom_sensor)
+    assert [t for t, _ in v.add(key, later, wanted=lambda t: t == TF_TOPIC)] == [TF_TOPIC]  # again after 1 s
+    assert v.add("tta/robot/map/fused", marker_map(), wanted=lambda t: False) == []
+    h = Health(stamp_ns=3, frame_id="", service="mapper", status="ok", sensors={}, counters={}, config_version=1)
+    assert v.add("tta/robot/health/mapper", h, wanted=lambda t: False) == []  # not marked sent
+    assert [t for t, _ in v.add("tta/robot/health/mapper", h)] == [HEALTH_TOPIC]
+    assert v.add("tta/robot/health/mapper", h) == []
+    h2 = Health(stamp_ns=3 + 1_000_000_000, frame_id="", service="mapper", status="ok", sensors={}, counters={},
+                config_version=1)
+    assert [t for t, _ in v.add("tta/robot/health/mapper", h2)] == [HEALTH_TOPIC]  # unchanged, but resent
+    assert main_topic(key, pc) == "/tta/sensor/lidar/front" and main_topic("tta/robot/odom", odom) == TF_TOPIC
+    assert main_topic("tta/robot/health/mapper", h) == HEALTH_TOPIC

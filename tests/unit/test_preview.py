@@ -43,7 +43,8 @@ def test_layers_come_back_within_their_quantisation() -> None:
         np.testing.assert_array_equal(np.isnan(back.layers[name]), np.isnan(m.layers[name]), err_msg=name)
     ok = np.isfinite(m.layers[L.T_FUSED])
     assert np.abs(back.layers[L.T_FUSED][ok] - m.layers[L.T_FUSED][ok]).max() <= 1 / 508 + 1e-7
-    rel = np.abs(back.layers[L.ELEVATION][ok] - m.layers[L.ELEVATION][ok]) / np.maximum(np.abs(m.layers[L.ELEVATION][ok]), 1e-3)
+    e_true, e_back = m.layers[L.ELEVATION][ok], back.layers[L.ELEVATION][ok]
+    rel = np.abs(e_back - e_true) / np.maximum(np.abs(e_true), 1e-3)
     assert rel.max() <= 2.0 ** -11
     np.testing.assert_array_equal(back.layers[L.CLASS_ID], m.layers[L.CLASS_ID])
     assert back.layers[L.CLASS_ID].dtype == np.uint8

@@ -43,9 +43,20 @@ def _ros2() -> Benchmark:
     return ros2.BENCHMARK
 
 
+def _foxglove() -> Benchmark:
+    from tools.bench import foxglove
+    return foxglove.BENCHMARK
+
+
+def _record() -> Benchmark:
+    from tools.bench import record
+    return record.BENCHMARK
+
+
 #: Benchmark name -> loader (modules are imported only when their benchmark runs).
 REGISTRY: Mapping[str, Callable[[], Benchmark]] = {
-    "mapper": _mapper, "fuser": _fuser, "segmenter": _segmenter, "sim": _sim, "ros2": _ros2}
+    "mapper": _mapper, "fuser": _fuser, "segmenter": _segmenter, "sim": _sim, "ros2": _ros2, "record": _record,
+    "foxglove": _foxglove}
 
 
 def get(name: str) -> Benchmark:

@@ -1,0 +1,3 @@
+from services.foxglove.main import main
+
+main()
