@@ -153,7 +153,7 @@ def test_preview_stream_is_rate_bounded_and_expands_to_the_fused_map(
                                lambda x: previews.append((time.monotonic(), x.payload.to_bytes())))
     fused_maps: dict[int, GridMap] = {}
     sub2 = s.declare_subscriber(keys.map_key("robot", "fused"),
-                                lambda x: fused_maps.setdefault(decode(x.payload.to_bytes(), GridMap).stamp_ns,
+                                lambda x: fused_maps.setdefault(decode(x.payload.to_bytes(), GridMap).seq,
                                                                 decode(x.payload.to_bytes(), GridMap)))
     with TestClient(build_app(settings)) as api:
         feed_elevation(api, pub)
@@ -169,7 +169,8 @@ def test_preview_stream_is_rate_bounded_and_expands_to_the_fused_map(
         assert sent["published"] > 4 * sent["published.preview"] and np.median(gaps) >= 0.4, (sent, gaps)
         p = decode(previews[-1][1], MapPreview)
         assert set(p.layers) == {L.T_FUSED, L.ELEVATION, L.CLASS_ID}
-        m = wait_for(lambda: fused_maps.get(p.stamp_ns), 10.0, what="the fused map of the preview's stamp")
+        m = wait_for(lambda: fused_maps.get(p.seq), 10.0, what="the fused map the preview was made from")
+        assert m.stamp_ns == p.stamp_ns
         back = expand(p)
         ok = np.isfinite(m.layers[L.T_FUSED])
         np.testing.assert_array_equal(np.isfinite(back.layers[L.T_FUSED]), ok)

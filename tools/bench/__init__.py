@@ -48,6 +48,11 @@ def _foxglove() -> Benchmark:
     return foxglove.BENCHMARK
 
 
+def _links() -> Benchmark:
+    from tools.bench import links
+    return links.BENCHMARK
+
+
 def _record() -> Benchmark:
     from tools.bench import record
     return record.BENCHMARK
@@ -56,7 +61,7 @@ def _record() -> Benchmark:
 #: Benchmark name -> loader (modules are imported only when their benchmark runs).
 REGISTRY: Mapping[str, Callable[[], Benchmark]] = {
     "mapper": _mapper, "fuser": _fuser, "segmenter": _segmenter, "sim": _sim, "ros2": _ros2, "record": _record,
-    "foxglove": _foxglove}
+    "foxglove": _foxglove, "links": _links}
 
 
 def get(name: str) -> Benchmark:
