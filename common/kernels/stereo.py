@@ -43,7 +43,7 @@ def to_gray(image: NDArray[Any], what: str) -> NDArray[np.uint8]:
 def sgbm_disparity(left: NDArray[Any], right: NDArray[Any], num_disparities: int = 128, block_size: int = 5,
                    min_disparity: int = 0, mode: str = "3way", uniqueness_ratio: int = 10,
                    speckle_window_size: int = 100, speckle_range: int = 2,
-                   disp12_max_diff: int = 1) -> NDArray[np.float32]:
+                   disp12_max_diff: int = 1, prefilter_sigma_px: float = 0.0) -> NDArray[np.float32]:
     """Left-image disparity by OpenCV StereoSGBM, NaN where no reliable match was found.
 
     Smoothness penalties follow OpenCV's recommendation for grey images: ``P1 = 8 bs^2``,
@@ -59,6 +59,8 @@ def sgbm_disparity(left: NDArray[Any], right: NDArray[Any], num_disparities: int
     :param speckle_window_size: largest region [px] of consistent disparity treated as a speckle
         (0 disables the filter); :param speckle_range: allowed disparity variation inside one [px].
     :param disp12_max_diff: left-right consistency tolerance [px] (negative disables the check).
+    :param prefilter_sigma_px: Gaussian blur of both grey images before matching [px] (0: none), against
+        pixel-wise sensor noise.
     :returns: float32 (H, W) disparity [px].
     :raises InvalidInput: on mismatched or unusable images or parameters.
     """
@@ -79,6 +81,8 @@ def sgbm_disparity(left: NDArray[Any], right: NDArray[Any], num_disparities: int
         P1=8 * block_size**2, P2=32 * block_size**2, disp12MaxDiff=disp12_max_diff,
         uniquenessRatio=uniqueness_ratio, speckleWindowSize=speckle_window_size, speckleRange=speckle_range,
         mode=MODES[mode])
+    if prefilter_sigma_px > 0:
+        gl, gr = (cv2.GaussianBlur(g, (0, 0), prefilter_sigma_px) for g in (gl, gr))
     raw = np.asarray(matcher.compute(gl, gr), np.int16)
     disp = raw.astype(np.float32) / DISP_SCALE
     disp[raw < min_disparity * DISP_SCALE] = np.nan

@@ -112,7 +112,8 @@ def from_stereo(msg: StereoPair, p: MapperParams, base_xyz: NDArray[np.float64] 
                 odom_cov: NDArray[np.float64] | None = None) -> Measurement:
     """A rectified pair: semi-global matching -> disparity -> depth -> measurement."""
     disp = sgbm_disparity(msg.left, msg.right, num_disparities=p.sgbm_num_disparities,
-                          block_size=p.sgbm_block_size, uniqueness_ratio=p.sgbm_uniqueness_ratio)
+                          block_size=p.sgbm_block_size, uniqueness_ratio=p.sgbm_uniqueness_ratio,
+                          prefilter_sigma_px=p.sgbm_prefilter_sigma_px)
     disp, sigma = reliable_disparity(disp, msg.left, p.sgbm_block_size, p.sgbm_min_texture,
                                      p.sgbm_disparity_sigma_px)
     depth = disparity_to_depth(disp, float(msg.K[0, 0]), msg.baseline_m)

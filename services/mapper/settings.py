@@ -38,13 +38,17 @@ class MapperParams(BaseModel):
         8, ge=1, description="points of one depth image in one cell that count as independent (neighbouring "
                              "stereo pixels share their matching window, so their errors are correlated)")
     sgbm_num_disparities: int = Field(64, ge=16, multiple_of=16)
-    sgbm_block_size: int = Field(5, ge=1)
-    sgbm_uniqueness_ratio: int = Field(30, ge=0, le=100,
+    sgbm_block_size: int = Field(9, ge=1, description="matching window side [px] (odd)")
+    sgbm_uniqueness_ratio: int = Field(40, ge=0, le=100,
                                        description="margin [%] by which a match's cost must beat the runner-up")
     sgbm_min_texture: float = Field(2.0, ge=0.0, description="grey-level std over the matching window below "
                                                             "which a match is dropped (flat patches match anywhere)")
+    sgbm_prefilter_sigma_px: float = Field(1.5, ge=0.0, le=5.0, description="Gaussian blur [px] of both images "
+                                           "before matching, against pixel-wise sensor noise (0: none)")
     sgbm_disparity_sigma_px: float = Field(
-        0.5, gt=0.0, description="disparity deviation of a good semi-global match [px] (stereo pairs; measured)")
+        2.0, gt=0.0, description="disparity deviation of a kept match [px]: the RMS error of the matches the "
+                                 "filters keep, outliers included (2.2 px measured on the simulator's photometric "
+                                 "pairs, whose core is 0.5 px: docs/mapper.md)")
     sgbm_max_range_m: float = Field(3.0, gt=0.0, description="stereo-pair points farther than this are dropped "
                                                             "(at f B = 24 px m, 3 m is 8 px of disparity)")
     # features

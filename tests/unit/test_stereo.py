@@ -128,6 +128,6 @@ def test_a_pair_becomes_points_with_a_variance_per_disparity_and_a_range_limit()
     assert len(m.points) > 0.5 * H * W and m.kind == "stereo"
     assert np.allclose(m.points[:, 2], F * B / SHIFT, atol=0.05)
     # the variance follows the matcher's disparity deviation: twice the deviation, four times the variance
-    wide = from_stereo(pair, p.model_copy(update={"sgbm_disparity_sigma_px": 1.0}))
+    wide = from_stereo(pair, p.model_copy(update={"sgbm_disparity_sigma_px": 2 * p.sgbm_disparity_sigma_px}))
     assert float(np.median(wide.variance) / np.median(m.variance)) == pytest.approx(4.0, rel=0.15)
     assert len(from_stereo(pair, p.model_copy(update={"sgbm_max_range_m": 1.0})).points) == 0
