@@ -82,7 +82,8 @@ def sgbm_disparity(left: NDArray[Any], right: NDArray[Any], num_disparities: int
         uniquenessRatio=uniqueness_ratio, speckleWindowSize=speckle_window_size, speckleRange=speckle_range,
         mode=MODES[mode])
     if prefilter_sigma_px > 0:
-        gl, gr = (cv2.GaussianBlur(g, (0, 0), prefilter_sigma_px) for g in (gl, gr))
+        gl = np.asarray(cv2.GaussianBlur(gl, (0, 0), prefilter_sigma_px), np.uint8)
+        gr = np.asarray(cv2.GaussianBlur(gr, (0, 0), prefilter_sigma_px), np.uint8)
     raw = np.asarray(matcher.compute(gl, gr), np.int16)
     disp = raw.astype(np.float32) / DISP_SCALE
     disp[raw < min_disparity * DISP_SCALE] = np.nan
