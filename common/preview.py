@@ -69,9 +69,7 @@ def _unpack(q: str, a: NDArray[Any]) -> NDArray[Any]:
         return out
     if q == "u8":
         return a.copy()
-    if q == "u16":
-        return a.astype(np.float32)
-    return a.astype(np.float32)
+    return a.astype(np.float32)  # u16, f16
 
 
 def make_preview(m: GridMap, map_name: str, layers: Sequence[str] | None = DEFAULT_LAYERS,

@@ -32,6 +32,7 @@ from numpy.typing import NDArray
 from common.classes import colorize
 from common.errors import DecodeError
 from common.messages import GridMap, Health, Image, PointCloud, SemanticImage
+from common.ros2.tf import invert, matrix_quaternion
 
 F64 = NDArray[np.float64]
 
@@ -73,29 +74,6 @@ def schema(cls: type[Proto]) -> tuple[str, bytes]:
         proto = fds.file.add()
         fd.CopyToProto(proto)
     return cls.DESCRIPTOR.full_name, fds.SerializeToString()
-
-
-def quaternion_xyzw(R: F64) -> tuple[float, float, float, float]:
-    """Unit quaternion ``(x, y, z, w)`` of a rotation matrix (Shepperd's method, ``w >= 0``)."""
-    m = np.asarray(R, np.float64)[:3, :3]
-    tr = float(np.trace(m))
-    if tr > 0:
-        s = 2.0 * np.sqrt(tr + 1.0)
-        q = ((m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s)
-    else:
-        i = int(np.argmax(np.diag(m)))
-        j, k = (i + 1) % 3, (i + 2) % 3
-        s = 2.0 * np.sqrt(1.0 + m[i, i] - m[j, j] - m[k, k])
-        v = [0.0, 0.0, 0.0]
-        v[i] = 0.25 * s
-        v[j] = (m[j, i] + m[i, j]) / s
-        v[k] = (m[k, i] + m[i, k]) / s
-        q = (v[0], v[1], v[2], (m[k, j] - m[j, k]) / s)
-    a = np.asarray(q, np.float64)
-    a /= np.linalg.norm(a)
-    if a[3] < 0:
-        a = -a
-    return (float(a[0]), float(a[1]), float(a[2]), float(a[3]))
 
 
 # ------------------------------------------------------------------------------------------------ grid
@@ -222,7 +200,7 @@ def frame_transform(parent: str, child: str, T_parent_child: F64, stamp_ns: int)
     T = np.asarray(T_parent_child, np.float64)
     ft = FrameTransform(timestamp=timestamp(stamp_ns), parent_frame_id=parent, child_frame_id=child)
     ft.translation.x, ft.translation.y, ft.translation.z = (float(v) for v in T[:3, 3])
-    ft.rotation.x, ft.rotation.y, ft.rotation.z, ft.rotation.w = quaternion_xyzw(T[:3, :3])
+    ft.rotation.x, ft.rotation.y, ft.rotation.z, ft.rotation.w = (float(v) for v in matrix_quaternion(T[:3, :3]))
     return ft
 
 
@@ -234,11 +212,7 @@ def frame_transforms(edges: Iterable[FrameTransform]) -> FrameTransforms:
 
 def relative(T_odom_a: F64, T_odom_b: F64) -> F64:
     """``T_a_b`` from two poses in odom (e.g. base -> sensor from the odometry and the sensor's pose)."""
-    A = np.asarray(T_odom_a, np.float64)
-    inv = np.eye(4)
-    inv[:3, :3] = A[:3, :3].T
-    inv[:3, 3] = -A[:3, :3].T @ A[:3, 3]
-    return np.asarray(inv @ np.asarray(T_odom_b, np.float64), np.float64)
+    return np.asarray(invert(np.asarray(T_odom_a, np.float64)) @ np.asarray(T_odom_b, np.float64), np.float64)
 
 
 def health_log(h: Health) -> Log:

@@ -59,6 +59,26 @@ def quaternion_matrix(q_xyzw: F64 | tuple[float, float, float, float]) -> F64:
     ])
 
 
+def matrix_quaternion(R: F64) -> F64:
+    """``(x, y, z, w)`` of a rotation matrix, the inverse of :func:`quaternion_matrix` (Shepperd's method:
+    the largest of the four as the pivot)."""
+    tr = float(np.trace(R))
+    i = int(np.argmax([tr, R[0, 0], R[1, 1], R[2, 2]]))
+    if i == 0:
+        s = 2.0 * np.sqrt(1.0 + tr)
+        q = [(R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s, s / 4]
+    elif i == 1:
+        s = 2.0 * np.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
+        q = [s / 4, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s, (R[2, 1] - R[1, 2]) / s]
+    elif i == 2:
+        s = 2.0 * np.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
+        q = [(R[0, 1] + R[1, 0]) / s, s / 4, (R[1, 2] + R[2, 1]) / s, (R[0, 2] - R[2, 0]) / s]
+    else:
+        s = 2.0 * np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
+        q = [(R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, s / 4, (R[1, 0] - R[0, 1]) / s]
+    return np.asarray(q, np.float64)
+
+
 def transform_matrix(translation: F64, q_xyzw: F64) -> F64:
     """(4, 4) float64 rigid transform from a translation [m] and a quaternion ``(x, y, z, w)``."""
     T = np.eye(4)

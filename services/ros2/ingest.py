@@ -28,7 +28,7 @@ from common.ros2.convert import (
     decode_tf_message,
     image_message,
 )
-from common.ros2.tf import TfBuffer, TransformStamped
+from common.ros2.tf import TfBuffer, TransformStamped, matrix_quaternion
 from services.ros2.settings import Ros2Params
 
 F64 = NDArray[np.float64]
@@ -106,7 +106,7 @@ class Ingest:
                                f"{self.p.odom_frame!r} -> another frame (settings odom_frame)", "frame")
         if self.p.odom_to_tf:
             T = o.T_odom_base
-            q = _quaternion(T[:3, :3])
+            q = matrix_quaternion(T[:3, :3])
             self._add([TransformStamped(o.frame_id, child, o.stamp_ns, T[:3, 3].copy(), q)], static=False)
         if child == self.p.base_frame:
             return dataclasses.replace(o, frame_id=ODOM)
@@ -168,22 +168,3 @@ class Ingest:
                   and abs(d.stamp_ns - color.stamp_ns) <= self.p.depth_sync_s * 1e9)
         img = image_message(color, info, T, camera, d if paired else None)
         return dataclasses.replace(img, frame_id=self.our_frame(img.frame_id)), paired
-
-
-def _quaternion(R: F64) -> F64:
-    """(x, y, z, w) of a rotation matrix (Shepperd's method: the largest of the four as the pivot)."""
-    tr = float(np.trace(R))
-    i = int(np.argmax([tr, R[0, 0], R[1, 1], R[2, 2]]))
-    if i == 0:
-        s = 2.0 * np.sqrt(1.0 + tr)
-        q = [(R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s, s / 4]
-    elif i == 1:
-        s = 2.0 * np.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
-        q = [s / 4, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s, (R[2, 1] - R[1, 2]) / s]
-    elif i == 2:
-        s = 2.0 * np.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
-        q = [(R[0, 1] + R[1, 0]) / s, s / 4, (R[1, 2] + R[2, 1]) / s, (R[0, 2] - R[2, 0]) / s]
-    else:
-        s = 2.0 * np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
-        q = [(R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, s / 4, (R[1, 0] - R[0, 1]) / s]
-    return np.asarray(q, np.float64)

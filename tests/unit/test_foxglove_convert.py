@@ -19,7 +19,7 @@ from common.classes import COLORS_RGB  # noqa: E402
 from common.errors import DecodeError  # noqa: E402
 from common.foxglove import convert as fx  # noqa: E402
 from common.messages import GridMap, Health, PointCloud, SemanticImage  # noqa: E402
-from common.ros2.tf import quaternion_matrix  # noqa: E402
+from common.ros2.tf import matrix_quaternion, quaternion_matrix  # noqa: E402
 
 
 def marker_map() -> GridMap:
@@ -126,7 +126,7 @@ def test_frame_transform_round_trips_a_rotation() -> None:
     np.testing.assert_allclose([ft.rotation.x, ft.rotation.y, ft.rotation.z, ft.rotation.w], q, atol=1e-12)
     for angle in (math.pi, -math.pi / 2):  # the trace <= 0 branch
         R = np.array([[math.cos(angle), -math.sin(angle), 0], [math.sin(angle), math.cos(angle), 0], [0, 0, 1]])
-        np.testing.assert_allclose(quaternion_matrix(fx.quaternion_xyzw(R)), R, atol=1e-12)
+        np.testing.assert_allclose(quaternion_matrix(matrix_quaternion(R)), R, atol=1e-12)
     base_sensor = fx.relative(T, T @ np.diag([1.0, 1.0, 1.0, 1.0]))
     np.testing.assert_allclose(base_sensor, np.eye(4), atol=1e-12)
 

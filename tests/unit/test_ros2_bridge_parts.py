@@ -17,9 +17,9 @@ from rosbags.typesys import Stores, get_typestore  # noqa: E402
 
 from common.errors import DecodeError, InvalidInput, TransformError  # noqa: E402
 from common.ros2.keys import GRID_MAP_HASH, HASH_NOT_SUPPORTED  # noqa: E402
-from common.ros2.tf import TransformStamped, quaternion_matrix  # noqa: E402
+from common.ros2.tf import TransformStamped, matrix_quaternion, quaternion_matrix  # noqa: E402
 from services.ros2.endpoints import inputs, liveliness_tokens, outputs  # noqa: E402
-from services.ros2.ingest import Ingest, _quaternion  # noqa: E402
+from services.ros2.ingest import Ingest  # noqa: E402
 from services.ros2.settings import Ros2Params, Ros2Settings, Topics  # noqa: E402
 from tta.cli import build_children, parser  # noqa: E402
 
@@ -127,7 +127,7 @@ def test_rotation_to_quaternion_round_trips_also_near_half_turns(seed: int) -> N
                                                      ([1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1])]
     for q in qs:
         R = quaternion_matrix(q / np.linalg.norm(q))
-        np.testing.assert_allclose(quaternion_matrix(_quaternion(R)), R, atol=1e-12)
+        np.testing.assert_allclose(quaternion_matrix(matrix_quaternion(R)), R, atol=1e-12)
 
 
 def test_tta_up_ros2_starts_the_bridge_on_its_own_port() -> None:

@@ -57,8 +57,8 @@ FIGURES = {
     "full_fused_hz": "map/fused messages per second",
     "remote_preview_hz": "map/fused/preview messages per second",
     "dashboard_mb_s": "the built-in dashboard's HTTP poll while open [MB/s]",
-    "preview_error_t_fused": "largest |preview - fused| of t_fused at the same stamp",
-    "preview_error_elevation_m": "largest |preview - fused| of elevation at the same stamp [m]",
+    "preview_error_t_fused": "largest |preview - fused| of t_fused, against the fused map it was made from",
+    "preview_error_elevation_m": "largest |preview - fused| of elevation, against the fused map it was made from [m]",
     "preview_pairs": "previews compared with the fused map they were made from",
 }
 TARGETS = {"remote_preview_mb_s": 1.0}
