@@ -52,6 +52,7 @@ from pathlib import Path
 from types import FrameType
 from typing import IO, Any
 
+import mcap.writer
 import zstandard
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
@@ -60,7 +61,9 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from common import keys
+from common import layers as L
 from common.errors import DecodeError
+from common.foxglove.view import DISPLAY_LAYERS
 from common.messages import Message as TtaMessage
 from common.messages import decode_any, unpack
 
@@ -168,6 +171,42 @@ class RecordStats:
 
 # --- the file ------------------------------------------------------------------------------------
 
+#: Our default zstd level. mcap's writer compresses every chunk with ``zstandard.compress``, the library's
+#: default level 3, which runs at ~85 MB/s on our float maps on this machine; level 1 runs ~2.7x as fast
+#: and its files are ~3 % larger (docs/recording.md).
+ZSTD_LEVEL = 1
+#: The fastest level we accept (zstd's negative levels trade ratio for speed).
+ZSTD_FASTEST = -7
+
+
+class _ZstdAtLevel:
+    """Stands in for the ``zstandard`` module inside ``mcap.writer`` (which offers no level): its
+    ``compress`` at :attr:`level`, one compressor per thread (a ZstdCompressor is not thread-safe)."""
+
+    def __init__(self, level: int) -> None:
+        self.level = level
+        self._local = threading.local()
+
+    def compress(self, data: bytes) -> bytes:
+        loc = self._local
+        if getattr(loc, "level", None) != self.level:
+            loc.compressor, loc.level = zstandard.ZstdCompressor(level=self.level), self.level
+        out: bytes = loc.compressor.compress(data)
+        return out
+
+
+_ZSTD = _ZstdAtLevel(ZSTD_LEVEL)
+
+
+def set_zstd_level(level: int) -> None:
+    """The zstd level of every MCAP chunk this process writes from now on (process-wide, as mcap's
+    writer reads one module attribute)."""
+    if not ZSTD_FASTEST <= level <= zstandard.MAX_COMPRESSION_LEVEL:
+        raise ValueError(f"zstd level {level} outside [{ZSTD_FASTEST}, {zstandard.MAX_COMPRESSION_LEVEL}]")
+    _ZSTD.level = level
+    mcap.writer.zstandard = _ZSTD  # type: ignore[assignment,attr-defined]
+
+
 
 class _SyncedFile:
     """The output file; remembers whether the MCAP writer wrote to it (it only does so per chunk)."""
@@ -195,21 +234,41 @@ class _SyncedFile:
         self.unsynced = not fsync
 
 
+@dataclass(frozen=True)
+class Out:
+    """One MCAP message to write: its topic, its schema (ours by name, or a Foxglove protobuf class),
+    log and publish times, the bytes."""
+
+    topic: str
+    #: raw: ``tta/<Schema>`` or None (no schema); Foxglove: ``/<full protobuf name>``, the channel key
+    schema: str | None
+    proto: Any
+    log_ns: int
+    data: bytes
+    recv_ns: int
+
+
 class McapSink:
-    """Writes our messages (raw, and through the Foxglove view) into one MCAP file. Not thread-safe:
-    one writer thread calls :meth:`write`.
+    """Writes our messages (raw, and through the Foxglove view) into one MCAP file, in two steps that
+    may run in two threads: :meth:`prepare` (decode, log times, Foxglove conversion) and :meth:`emit`
+    (the MCAP writer); :meth:`write` does both. Each step is called by one thread at a time.
 
     :param chunk_size: a chunk is closed past this many uncompressed bytes.
     :param chunk_max_s: ... or when it has been open this long, so a quiet recording still reaches the disk.
     :param fsync: fsync closed chunks (False: flushed to the OS only, which survives a killed process
         but not a power cut).
     :param fsync_period_s: at most one fsync this often (a chunk is flushed to the OS when it closes).
+    :param zstd_level: the chunks' zstd level (:func:`set_zstd_level`: process-wide).
+    :param foxglove_layers: the map layers of the Foxglove Grid channels (None: all; the raw channel
+        always has every layer).
     """
 
     def __init__(self, out: IO[bytes], *, foxglove: bool = True, chunk_size: int = 4 * 1024 * 1024,
                  chunk_max_s: float = 1.0, fsync: bool = True, fsync_period_s: float = 1.0,
-                 stats: RecordStats | None = None,
+                 stats: RecordStats | None = None, zstd_level: int = ZSTD_LEVEL,
+                 foxglove_layers: Sequence[str] | None = DISPLAY_LAYERS,
                  monotonic: Callable[[], float] = time.monotonic) -> None:
+        set_zstd_level(zstd_level)
         self.file = _SyncedFile(out)
         self.writer = Writer(self.file, chunk_size=chunk_size, compression=CompressionType.ZSTD)  # type: ignore[arg-type]
         self.writer.start(profile="", library=LIBRARY)
@@ -222,7 +281,7 @@ class McapSink:
         if foxglove:
             from common.foxglove.view import View
 
-            self.view = View()
+            self.view = View(layers=None if foxglove_layers is None else tuple(foxglove_layers))
         self._schemas: dict[tuple[str, str], int] = {}
         self._channels: dict[tuple[str, str | None], int] = {}
         self._times = LogTimes()
@@ -236,25 +295,24 @@ class McapSink:
             sid = self._schemas[(name, encoding)] = self.writer.register_schema(name, encoding, data)
         return sid
 
-    def _raw_channel(self, key: str, schema: str | None) -> int:
-        cid = self._channels.get((key, schema))
+    def _channel(self, o: Out) -> int:
+        cid = self._channels.get((o.topic, o.schema))
         if cid is None:
-            sid = 0 if schema is None else self._schema(schema, SELF_DESCRIBING, b"")
-            cid = self._channels[(key, schema)] = self.writer.register_channel(key, MSGPACK, sid)
+            if o.proto is not None:
+                from common.foxglove.convert import schema
+
+                name, data = schema(o.proto)
+                sid = self._schema(name, PROTOBUF, data)
+            else:
+                sid = 0 if o.schema is None else self._schema(o.schema, SELF_DESCRIBING, b"")
+            cid = self._channels[(o.topic, o.schema)] = self.writer.register_channel(
+                o.topic, PROTOBUF if o.proto is not None else MSGPACK, sid)
         return cid
 
-    def _fox_channel(self, topic: str, cls: Any) -> int:
-        cid = self._channels.get((topic, "/" + cls.DESCRIPTOR.full_name))
-        if cid is None:
-            from common.foxglove.convert import schema
-
-            name, data = schema(cls)
-            cid = self.writer.register_channel(topic, PROTOBUF, self._schema(name, PROTOBUF, data))
-            self._channels[(topic, "/" + cls.DESCRIPTOR.full_name)] = cid
-        return cid
-
-    def write(self, key: str, payload: bytes, recv_ns: int) -> None:
-        """One sample as received; never raises for a bad payload (it is written raw and counted)."""
+    def prepare(self, key: str, payload: bytes, recv_ns: int) -> list[Out]:
+        """The MCAP messages of one sample as received: its raw copy, then its Foxglove messages.
+        Never raises for a bad payload (it is written raw and counted). Called by one thread at a time,
+        in arrival order (it keeps the log times)."""
         ks = self.stats.key(key)
         msg: TtaMessage | None = None
         try:
@@ -264,28 +322,39 @@ class McapSink:
         except DecodeError:
             ks.undecodable += 1
             schema, stamp = header_of(payload)
-        cid = self._raw_channel(key, schema)
         t, clamped = self._times.next(key, stamp, recv_ns)
         ks.reordered += clamped
-        self._add(cid, t, payload, recv_ns)
         ks.messages += 1
         ks.bytes += len(payload)
+        out = [Out(key, schema, None, t, payload, recv_ns)]
         if msg is not None and self.view is not None:
-            self._foxglove(key, msg, t, recv_ns)
-        self.tick()
+            out += self._foxglove(key, msg, t, recv_ns)
+        return out
 
-    def _foxglove(self, key: str, msg: TtaMessage, log_ns: int, recv_ns: int) -> None:
+    def _foxglove(self, key: str, msg: TtaMessage, log_ns: int, recv_ns: int) -> list[Out]:
         try:
-            out = self.view.add(key, msg)
+            made = self.view.add(key, msg)
         except Exception as e:  # a message the view cannot convert: counted, the raw copy is written
             self.stats.foxglove_errors[type(e).__name__] += 1
-            return
-        for topic, proto in out:
-            cid = self._fox_channel(topic, type(proto))
+            return []
+        out = []
+        for topic, proto in made:
             t, clamped = self._times.next(topic, log_ns, recv_ns)
             self.stats.foxglove_reordered += clamped
-            self._add(cid, t, proto.SerializeToString(), recv_ns)
             self.stats.foxglove[topic] += 1
+            cls = type(proto)
+            out.append(Out(topic, "/" + cls.DESCRIPTOR.full_name, cls, t, proto.SerializeToString(), recv_ns))
+        return out
+
+    def emit(self, out: Sequence[Out]) -> None:
+        """Write what :meth:`prepare` made (the MCAP writer's side: chunks, compression, the file)."""
+        for o in out:
+            self._add(self._channel(o), o.log_ns, o.data, o.recv_ns)
+        self.tick()
+
+    def write(self, key: str, payload: bytes, recv_ns: int) -> None:
+        """One sample as received, prepared and written in the calling thread."""
+        self.emit(self.prepare(key, payload, recv_ns))
 
     def _add(self, cid: int, log_ns: int, data: bytes, recv_ns: int) -> None:
         self.writer.add_message(cid, log_time=log_ns, data=data, publish_time=recv_ns)
@@ -331,73 +400,139 @@ class McapSink:
 # --- the queue and the writer thread -------------------------------------------------------------
 
 
-class Recorder:
-    """Subscriber side: :meth:`offer` never blocks; a writer thread drains into a :class:`McapSink`.
+class _Bounded:
+    """A FIFO of items with a size, bounded by their total size; closed: takes nothing more."""
 
-    :param max_queue_bytes: payload bytes waiting at most; a sample that does not fit is dropped (counted).
+    def __init__(self, max_bytes: int) -> None:
+        self.max_bytes = max_bytes
+        self._q: deque[tuple[Any, int]] = deque()
+        self.bytes = 0
+        self.closed = False
+        self.cond = threading.Condition()
+
+    def put(self, item: Any, size: int, block: bool) -> bool:
+        """Append; when it does not fit: False at once (``block`` False), or wait for room (an item
+        larger than the bound waits for an empty queue). False once closed."""
+        with self.cond:
+            while not self.closed and self._q and self.bytes + size > self.max_bytes:
+                if not block:
+                    return False
+                self.cond.wait(0.2)
+            if self.closed or (not block and self.bytes + size > self.max_bytes):
+                return False
+            self._q.append((item, size))
+            self.bytes += size
+            self.cond.notify_all()
+            return True
+
+    def get(self, timeout_s: float) -> tuple[Any, bool]:
+        """(item, True), or (None, False) after ``timeout_s`` with nothing, or at once when closed and empty."""
+        with self.cond:
+            if not self._q and not self.closed:
+                self.cond.wait(timeout_s)
+            if not self._q:
+                return None, False
+            item, size = self._q.popleft()
+            self.bytes -= size
+            self.cond.notify_all()
+            return item, True
+
+    def close(self) -> None:
+        with self.cond:
+            self.closed = True
+            self.cond.notify_all()
+
+    def done(self) -> bool:
+        with self.cond:
+            return self.closed and not self._q
+
+    def __len__(self) -> int:
+        with self.cond:
+            return len(self._q)
+
+
+class Recorder:
+    """Subscriber side: :meth:`offer` never blocks. Two threads drain it into a :class:`McapSink`: one
+    prepares (decodes, converts to Foxglove), one writes (the MCAP writer: its zstd compression and the
+    file writes release the GIL, so they run beside the next message's decoding).
+
+    :param max_queue_bytes: received payload bytes waiting at most; a sample that does not fit is
+        dropped (counted). Prepared messages wait in a second queue of at most ``max_prepared_bytes``;
+        when it is full the preparing thread waits, so a slow disk or compressor fills the first queue.
     """
 
     def __init__(self, sink: McapSink, max_queue_bytes: int = 512 * 1024 * 1024,
-                 wall_ns: Clock = time.time_ns) -> None:
+                 wall_ns: Clock = time.time_ns, max_prepared_bytes: int = 64 * 1024 * 1024) -> None:
         self.sink, self.stats = sink, sink.stats
         self.max_queue_bytes, self.wall_ns = max_queue_bytes, wall_ns
-        self._q: deque[tuple[str, bytes, int]] = deque()
-        self._bytes = 0
-        self._cond = threading.Condition()
-        self._stop = False
+        self._in = _Bounded(max_queue_bytes)
+        self._out = _Bounded(max_prepared_bytes)
         self.error: BaseException | None = None
-        self._thread = threading.Thread(target=self._run, name="record-writer", daemon=True)
+        self._cpu = {"prepare": 0.0, "write": 0.0}
+        self._threads = [threading.Thread(target=self._prepare, name="record-prepare", daemon=True),
+                         threading.Thread(target=self._write, name="record-write", daemon=True)]
 
     def start(self) -> Recorder:
-        self._thread.start()
+        for t in self._threads:
+            t.start()
         return self
 
     def offer(self, key: str, payload: bytes) -> bool:
         """Queue one sample (from a subscriber callback); False when it was dropped."""
         recv = self.wall_ns()
-        with self._cond:
-            if self._stop or self._bytes + len(payload) > self.max_queue_bytes:
+        if not self._in.put((key, payload, recv), len(payload), block=False):
+            with self._in.cond:
                 self.stats.dropped += 1
                 self.stats.dropped_bytes += len(payload)
-                return False
-            self._q.append((key, payload, recv))
-            self._bytes += len(payload)
-            self.stats.queue_peak_bytes = max(self.stats.queue_peak_bytes, self._bytes)
-            self._cond.notify()
+            return False
+        with self._in.cond:
+            self.stats.queue_peak_bytes = max(self.stats.queue_peak_bytes, self._in.bytes)
         return True
 
     def queued(self) -> int:
-        with self._cond:
-            return len(self._q)
+        return len(self._in) + len(self._out)
 
-    def _run(self) -> None:
-        try:
-            while True:
-                item: tuple[str, bytes, int] | None = None
-                with self._cond:
-                    if not self._q and not self._stop:
-                        self._cond.wait(0.2)
-                    if self._q:
-                        item = self._q.popleft()
-                        self._bytes -= len(item[1])
-                    elif self._stop:
-                        return
-                if item is None:
-                    self.sink.tick()
-                else:
-                    self.sink.write(*item)
-                self.stats.writer_cpu_s = time.thread_time()
-        except Exception as e:  # a write that failed (disk full): kept, reported by close()
+    def _fail(self, e: BaseException) -> None:
+        """A write that failed (disk full): kept, reported by close(); both queues stop."""
+        if self.error is None:
             self.error = e
             log.error("recording stopped: %s", e)
+        self._in.close()
+        self._out.close()
+
+    def _prepare(self) -> None:
+        try:
+            while not self._in.done():
+                item, ok = self._in.get(0.2)
+                if ok:
+                    out = self.sink.prepare(*item)
+                    self._out.put(out, sum(len(o.data) for o in out), block=True)
+                self._cpu["prepare"] = time.thread_time()
+                self.stats.writer_cpu_s = sum(self._cpu.values())
+        except Exception as e:
+            self._fail(e)
+        finally:
+            self._out.close()
+
+    def _write(self) -> None:
+        try:
+            while not self._out.done():
+                out, ok = self._out.get(0.2)
+                if ok:
+                    self.sink.emit(out)
+                else:
+                    self.sink.tick()
+                self._cpu["write"] = time.thread_time()
+                self.stats.writer_cpu_s = sum(self._cpu.values())
+        except Exception as e:
+            self._fail(e)
 
     def close(self, timeout_s: float = 60.0) -> RecordStats:
         """Stop taking samples, write what is queued, finish the file."""
         t0 = time.monotonic()
-        with self._cond:
-            self._stop = True
-            self._cond.notify()
-        self._thread.join(timeout_s)
+        self._in.close()
+        for t in self._threads:
+            t.join(max(0.0, timeout_s - (time.monotonic() - t0)))
         self.stats.drain_s = time.monotonic() - t0
         if self.error is None:
             self.sink.close()
@@ -502,13 +637,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--robot", help="robot name, the key prefix tta/<robot>/ (default TTA_ROBOT or 'robot')")
     ap.add_argument("--router", help="Zenoh router endpoint to connect to (default TTA_ZENOH__CONNECT)")
     ap.add_argument("--no-foxglove", action="store_true", help="only the raw msgpack channels")
+    ap.add_argument("--foxglove-layers", nargs="+", metavar="LAYER",
+                    help="map layers of the Foxglove Grid channels, or 'all' (default: "
+                         f"{' '.join(DISPLAY_LAYERS)}; the raw channels keep every layer)")
     ap.add_argument("--chunk-mb", type=float, default=4.0, help="chunk size before compression [MiB]")
+    ap.add_argument("--zstd-level", type=int, default=ZSTD_LEVEL,
+                    help=f"chunk compression level, {ZSTD_FASTEST}..22 (default {ZSTD_LEVEL}; higher: smaller, slower)")
     ap.add_argument("--queue-mb", type=float, default=512.0, help="most payload bytes waiting to be written [MiB]")
     ap.add_argument("--no-fsync", action="store_true", help="flush chunks to the OS but do not fsync them")
     ap.add_argument("--json", action="store_true", help="end with one JSON line of the counts")
     a = ap.parse_args(argv)
     if a.duration is not None and a.duration <= 0:
         ap.error("--duration must be > 0")
+    fox_layers: tuple[str, ...] | None = DISPLAY_LAYERS
+    if a.foxglove_layers is not None:
+        fox_layers = None if a.foxglove_layers == ["all"] else tuple(a.foxglove_layers)
+        unknown = [n for n in fox_layers or () if n not in L.ALL]
+        if unknown:
+            ap.error(f"--foxglove-layers: {', '.join(unknown)} are not layer names ({', '.join(L.ALL)})")
+    if not ZSTD_FASTEST <= a.zstd_level <= zstandard.MAX_COMPRESSION_LEVEL:
+        ap.error(f"--zstd-level must be in [{ZSTD_FASTEST}, {zstandard.MAX_COMPRESSION_LEVEL}]")
     from common.settings import ServiceSettings
     from common.transport import open_session
 
@@ -531,7 +679,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     f = open(a.out, "wb")  # noqa: SIM115 - closed below, after the writer thread
-    sink = McapSink(f, foxglove=not a.no_foxglove, chunk_size=int(a.chunk_mb * 1024 * 1024), fsync=not a.no_fsync)
+    sink = McapSink(f, foxglove=not a.no_foxglove, chunk_size=int(a.chunk_mb * 1024 * 1024), fsync=not a.no_fsync,
+                   zstd_level=a.zstd_level, foxglove_layers=fox_layers)
     rec = Recorder(sink, max_queue_bytes=int(a.queue_mb * 1024 * 1024)).start()
     subs = [session.declare_subscriber(e, lambda s: rec.offer(str(s.key_expr), s.payload.to_bytes()))
             for e in exprs]

@@ -25,11 +25,16 @@ from google.protobuf.message import Message as Proto
 from numpy.typing import NDArray
 
 from common import keys
+from common import layers as L
 from common.foxglove import convert as fx
 from common.messages import GridMap, Health, Image, Message, Odometry, PointCloud, SemanticImage
 
 TF_TOPIC = "/tf"
 HEALTH_TOPIC = "/tta/health"
+#: The map layers a Foxglove Grid carries by default, in the live bridge and in recordings: the three
+#: scores, the height and the class (17 bytes a cell of the 65 of all; every layer stays in a
+#: recording's raw channel).
+DISPLAY_LAYERS: tuple[str, ...] = (L.T_FUSED, L.T_GEOMETRIC, L.T_APPEARANCE, L.ELEVATION, L.CLASS_ID)
 #: Base frame of our odometry (DESIGN.md's frames: odom -> base -> sensors).
 BASE_FRAME = "base"
 #: A sensor's extrinsic is sent again when it moves by more than this [m] / [rad].

@@ -47,7 +47,8 @@ def stereo_variance(points_odom: FArr, origin: FArr, depth_m: FArr, focal_px: fl
     r, uz2 = _ray(points_odom, origin)
     z = np.maximum(np.asarray(depth_m, np.float64), 1e-6)
     sigma_ray = z**2 * np.asarray(disparity_sigma_px, np.float64) / (focal_px * baseline_m) * (r / z)
-    return (uz2 * sigma_ray**2).astype(np.float32)
+    out: F32 = (uz2 * sigma_ray**2).astype(np.float32)
+    return out
 
 
 def pose_variance(points_odom: FArr, base_xyz: FArr, pose_cov: FArr) -> F32:

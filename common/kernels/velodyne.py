@@ -87,7 +87,9 @@ def packet_timestamps_us(packets: NDArray[np.uint8]) -> NDArray[np.int64]:
 def packet_azimuths_deg(packets: NDArray[np.uint8]) -> NDArray[np.float64]:
     """(P, 12) block azimuths [deg] of (P, 1206) packets, as sent (0.01 deg steps, not interpolated)."""
     p = as_packets(packets)
-    return np.ascontiguousarray(p[:, :1200].reshape(-1, BLOCKS, 100)[..., 2:4]).view("<u2")[..., 0] / 100.0
+    hundredths = np.ascontiguousarray(p[:, :1200].reshape(-1, BLOCKS, 100)[..., 2:4]).view("<u2")[..., 0]
+    out: NDArray[np.float64] = hundredths / 100.0
+    return out
 
 
 def _check(p: NDArray[np.uint8]) -> int:

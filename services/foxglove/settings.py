@@ -13,10 +13,8 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, SecretStr, field_validator
 
 from common import layers as L
+from common.foxglove.view import DISPLAY_LAYERS
 from common.settings import HttpSettings, ServiceSettings
-
-#: The layers sent by default: the three scores, the height and the class (17 bytes a cell of the 65 of all).
-DISPLAY_LAYERS: tuple[str, ...] = (L.T_FUSED, L.T_GEOMETRIC, L.T_APPEARANCE, L.ELEVATION, L.CLASS_ID)
 
 
 class FoxgloveParams(BaseModel):

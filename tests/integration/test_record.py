@@ -41,6 +41,7 @@ from mcap.reader import NonSeekingReader, make_reader
 from common import keys
 from common import layers as L
 from common.foxglove.convert import grid_layers
+from common.foxglove.view import DISPLAY_LAYERS
 from common.messages import GridMap, Odometry, PointCloud, decode, decode_any, encode
 from common.settings import ZenohSettings
 from common.transport import open_session, publisher
@@ -201,7 +202,8 @@ def test_record_the_running_system(tmp_path: Path, monkeypatch: pytest.MonkeyPat
         assert np.allclose(d, np.round(d), atol=1e-3) and (d >= 0).all()
         g = grid_layers(proto_class_of_grid().FromString(fused_grid[i]))
         assert g.stamp_ns == stamp and g.shape == m.shape and g.origin == pytest.approx(m.origin, abs=1e-9)
-        assert_layers_equal(g.layers, rec_map.layers)
+        shown = [n for n in DISPLAY_LAYERS if n in rec_map.layers]  # the Grid's default layers
+        assert_layers_equal(g.layers, {n: rec_map.layers[n] for n in shown})
     assert matched >= 5, (matched, len(served), len(fused_raw))
 
 

@@ -163,6 +163,53 @@ def test_no_foxglove_writes_only_the_raw_channels(tmp_path: Path) -> None:
     assert [r.log_time_ns for r in got] == sorted(r.log_time_ns for r in got)
 
 
+def grids_of(path: Path) -> list[dict[str, np.ndarray]]:
+    from foxglove_schemas_protobuf.Grid_pb2 import Grid
+
+    from common.foxglove.convert import grid_layers
+
+    return [grid_layers(Grid.FromString(r.data)).layers for r in read_messages(path) if r.topic == "/tta/map/fused"]
+
+
+def test_the_foxglove_grids_carry_the_display_layers_unless_all_are_asked_for(tmp_path: Path) -> None:
+    write(tmp_path / "r.mcap")  # the maps have elevation and n_points; only elevation is a display layer
+    shown = grids_of(tmp_path / "r.mcap")
+    assert len(shown) == 2 and all(set(g) == {"elevation"} for g in shown)
+    raw = [decode_any(r.data) for r in read_messages(tmp_path / "r.mcap") if r.topic == keys.map_key(R, "fused")]
+    assert all(set(m.layers) == {"elevation", "n_points"} for m in raw)  # the raw channel keeps every layer
+    np.testing.assert_array_equal(shown[0]["elevation"], raw[0].layers["elevation"])
+    with open(tmp_path / "all.mcap", "wb") as f:
+        sink = McapSink(f, foxglove_layers=None, fsync=False)
+        for k, p, t in sample_stream():
+            sink.write(k, p, t)
+        sink.close()
+    assert all(set(g) == {"elevation", "n_points"} for g in grids_of(tmp_path / "all.mcap"))
+
+
+def test_the_zstd_level_is_the_chosen_one_and_both_read_back_the_same(tmp_path: Path) -> None:
+    import mcap.writer
+
+    from tools.record import ZSTD_LEVEL
+
+    sizes, contents = {}, {}
+    try:
+        for level in (-7, 19):
+            path = tmp_path / f"l{level}.mcap"
+            with open(path, "wb") as f:
+                sink = McapSink(f, fsync=False, zstd_level=level)
+                assert mcap.writer.zstandard.level == level  # type: ignore[attr-defined]
+                for k, p, t in sample_stream() * 20:
+                    sink.write(k, p, t)
+                sink.close()
+            sizes[level], contents[level] = path.stat().st_size, [r.data for r in read_messages(path)]
+    finally:
+        McapSink(io.BytesIO(), fsync=False, zstd_level=ZSTD_LEVEL)
+    assert contents[-7] == contents[19] and len(contents[19]) > 200
+    assert sizes[19] < sizes[-7]
+    with pytest.raises(ValueError, match="zstd level"):
+        McapSink(io.BytesIO(), fsync=False, zstd_level=40)
+
+
 def test_a_full_queue_drops_and_counts() -> None:
     buf = io.BytesIO()
     sink = McapSink(buf, foxglove=False, fsync=False)

@@ -2,7 +2,9 @@
 
 An in-process Zenoh router on a free loopback port, ``python -m services.sim`` with its default settings
 (LiDAR and odometry 10 Hz, three cameras at 3 Hz each, RGB + depth), then ``python -m tools.record``
-for N seconds (20; ``--quick`` 3), once with the Foxglove channels and once with ``--no-foxglove``.
+for N seconds (20; ``--quick`` 3), once with the Foxglove channels and once with ``--no-foxglove``;
+then the whole system (``tta up``, simulator on, default map) recorded with the defaults for 60 s
+(``--quick`` 5): everything it publishes, maps included, with the drops and the queue's peak.
 Per key, from the file read back: messages/s and raw msgpack bytes/s, the median over the whole
 seconds of log time; the recorder's drops (its own count) and its CPU (process CPU seconds per wall
 second, from /proc/<pid>/stat each second, median), and the file's size per second of recording.
@@ -24,8 +26,9 @@ from common.settings import ZenohSettings
 from common.timing import median
 from common.transport import open_session
 from tools.bench.base import Benchmark
+from tools.bench.fuser import wait_for_fused
 from tools.bench.sim import cpu_ticks
-from tools.launch import free_port
+from tools.launch import free_port, start_system
 from tools.record import MSGPACK, read_messages
 
 #: The simulator's default streams: figure prefix -> key.
@@ -98,7 +101,13 @@ def record_once(endpoint: str, seconds: float, foxglove: bool, out: Path) -> dic
                 "file_bytes_per_s": out.stat().st_size / seconds,
                 "recorder_cpu_share": median(shares) if shares else float("nan"),
                 "recorder_dropped": float(report["dropped"]),
+                "queue_peak_mib": report["queue_peak_bytes"] / 2**20,
                 "keys": float(len(times))})
+    # means over the recording's span (a whole system has keys at 1 Hz and slower, whose first and last
+    # messages leave few whole seconds common to all keys)
+    fig["mean_msgs_per_s"] = sum(map(len, times.values())) / span_s if span_s > 0 else 0.0
+    fig["mean_bytes_per_s"] = sum(map(sum, sizes.values())) / span_s if span_s > 0 else 0.0
+    fig["map_fused_msgs_per_s"] = len(times.get(keys.map_key("robot", "fused"), [])) / span_s if span_s > 0 else 0.0
     return fig
 
 
@@ -112,10 +121,20 @@ FIGURES = {
     "recorder_cpu_share": "tta record's process CPU seconds per wall second (median of 1-s samples)",
     "recorder_dropped": "messages the recorder dropped (queue full)",
     "keys": "keys recorded",
+    "queue_peak_mib": "most received bytes waiting to be written [MiB] (drops start at 512)",
     "no_foxglove_file_bytes_per_s": "--no-foxglove: file size per second [B/s]",
     "no_foxglove_recorder_cpu_share": "--no-foxglove: recorder CPU seconds per wall second (median)",
     "no_foxglove_recorder_dropped": "--no-foxglove: messages dropped",
+    **{f"system_{k}": f"whole system (tta up, default 10 m map): {what}" for k, what in (
+        ("mean_msgs_per_s", "messages/s of all keys, mean over the recording"),
+        ("mean_bytes_per_s", "raw msgpack bytes/s of all keys, mean over the recording"),
+        ("map_fused_msgs_per_s", "map/fused messages/s, mean over the recording"),
+        ("file_bytes_per_s", "file size per second [B/s]"),
+        ("recorder_cpu_share", "recorder CPU seconds per wall second (median)"),
+        ("recorder_dropped", "messages the recorder dropped"),
+        ("queue_peak_mib", "most received bytes waiting to be written [MiB]"))},
 }
+TARGETS = {"recorder_dropped": 1.0, "system_recorder_dropped": 1.0}
 
 
 def run(quick: bool = False) -> dict[str, float]:
@@ -135,8 +154,20 @@ def run(quick: bool = False) -> dict[str, float]:
     fig["no_foxglove_file_bytes_per_s"] = plain["file_bytes_per_s"]
     fig["no_foxglove_recorder_cpu_share"] = plain["recorder_cpu_share"]
     fig["no_foxglove_recorder_dropped"] = plain["recorder_dropped"]
+    system = start_system()
+    try:
+        wait_for_fused(system.api, 120.0)
+        with tempfile.TemporaryDirectory() as tmp:
+            whole = record_once(system.router, 5.0 if quick else 60.0, True, Path(tmp) / "system.mcap")
+    finally:
+        system.stop()
+    for k in ("mean_msgs_per_s", "mean_bytes_per_s", "map_fused_msgs_per_s", "file_bytes_per_s",
+              "recorder_cpu_share", "recorder_dropped", "queue_peak_mib"):
+        fig[f"system_{k}"] = whole[k]
+    for k in [k for k in fig if k not in FIGURES]:
+        del fig[k]
     return fig
 
 
-BENCHMARK = Benchmark("record", "tta record on the simulator at nominal rates: per-key rates, CPU, drops",
-                      FIGURES, {}, run)
+BENCHMARK = Benchmark("record", "tta record on the simulator at nominal rates, then on the whole system: "
+                      "per-key rates, CPU, drops", FIGURES, TARGETS, run)

@@ -321,7 +321,7 @@ def rellis_labels(path: Path) -> NDArray[np.uint8]:
     if ids.ndim != 2 or ids.dtype != np.uint8:
         raise ConfigError(f"{path}: expected a single-channel 8-bit id image (pylon_camera_node_label_id), "
                           f"got {ids.dtype} {ids.shape}")
-    return np.ascontiguousarray(rellis_lut()[ids])
+    return np.ascontiguousarray(rellis_lut()[np.asarray(ids, np.uint8)])
 
 
 def _id(c: TerrainClass | None) -> int:
