@@ -1,6 +1,6 @@
 """A minimal Foxglove WebSocket client, written from the protocol specification (foxglove/ws-protocol
-``docs/spec.md``) with nothing but ``websockets``: for the bridge's tests and ``tta bench foxglove``, so the
-bridge is checked by code that does not share the SDK's.
+``docs/spec.md``) over ``websockets`` or over :mod:`tools.ws_socket` (RFC 6455 on a plain socket): for the
+bridge's tests and ``tta bench foxglove``, so the bridge is checked by code that does not share the SDK's.
 
 What it speaks: the subprotocol handshake, ``serverInfo``, ``advertise``/``unadvertise`` (protobuf channels
 whose schema is a base64 FileDescriptorSet), ``subscribe``, binary message data (opcode 0x01, uint32
@@ -16,11 +16,13 @@ import struct
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, TypeVar
+from typing import Any, Literal, TypeVar
 
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from google.protobuf.message import Message as Proto
 from websockets.sync.client import ClientConnection, connect
+
+from tools.ws_socket import SocketWebSocket
 
 #: Subprotocols offered: the SDK's (foxglove-sdk >= 0.x speaks the v1 protocol under this name) and the spec's.
 SUBPROTOCOLS = ("foxglove.sdk.v1", "foxglove.websocket.v1")
@@ -46,7 +48,10 @@ class FoxgloveClient:
 
     url: str
     timeout_s: float = 10.0
-    ws: ClientConnection = field(init=False)
+    #: ``websockets``: that library's sync client; ``socket``: :class:`tools.ws_socket.SocketWebSocket`,
+    #: frames read in the caller's thread (the benchmark's, whose latency must not include the client's)
+    transport: Literal["websockets", "socket"] = "websockets"
+    ws: ClientConnection | SocketWebSocket = field(init=False)
     server_info: dict[str, Any] | None = field(default=None, init=False)
     channels: dict[int, dict[str, Any]] = field(default_factory=dict, init=False)
     statuses: list[dict[str, Any]] = field(default_factory=list, init=False)
@@ -56,9 +61,12 @@ class FoxgloveClient:
     _next_sub: int = field(default=1, init=False)
 
     def __post_init__(self) -> None:
-        # entered at once (websockets >= 17.1 warns about a connection used outside its context manager)
-        self.ws = connect(self.url, subprotocols=list(SUBPROTOCOLS), max_size=None,  # type: ignore[arg-type]
-                          open_timeout=self.timeout_s).__enter__()
+        if self.transport == "socket":
+            self.ws = SocketWebSocket(self.url, SUBPROTOCOLS, self.timeout_s)
+        else:
+            # entered at once (websockets >= 17.1 warns about a connection used outside its context manager)
+            self.ws = connect(self.url, subprotocols=list(SUBPROTOCOLS), max_size=None,  # type: ignore[arg-type]
+                              open_timeout=self.timeout_s).__enter__()
         self.wait(lambda: self.server_info, "serverInfo")
 
     def close(self) -> None:

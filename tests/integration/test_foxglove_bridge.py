@@ -14,6 +14,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Literal
 
 import httpx
 import numpy as np
@@ -110,8 +111,8 @@ def bridge(router_endpoint: str, fuser_url: str) -> Iterator[BridgeFactory]:
         session.close()
 
 
-def connect(b: FoxgloveBridge) -> FoxgloveClient:
-    return FoxgloveClient(f"ws://127.0.0.1:{b.port}", timeout_s=DEADLINE_S)
+def connect(b: FoxgloveBridge, transport: Literal["websockets", "socket"] = "websockets") -> FoxgloveClient:
+    return FoxgloveClient(f"ws://127.0.0.1:{b.port}", timeout_s=DEADLINE_S, transport=transport)
 
 
 def put(session: zenoh.Session, key: str, payload: bytes) -> None:
@@ -128,13 +129,15 @@ def fuser_config(url: str) -> dict[str, object]:
 # ----------------------------------------------------------------------------------------------- the map
 
 
-@pytest.mark.parametrize("layers", ["default", None])
+@pytest.mark.parametrize(("layers", "transport"), [("default", "websockets"), (None, "socket")])
 def test_fused_grid_equals_the_rest_map_cell_for_cell(bridge: BridgeFactory, fuser_url: str,
-                                                       client: Callable[[], zenoh.Session], layers: str | None) -> None:
-    """With the default display layers, and with every layer (``layers: null``)."""
+                                                       client: Callable[[], zenoh.Session], layers: str | None,
+                                                       transport: Literal["websockets", "socket"]) -> None:
+    """With the default display layers, and with every layer (``layers: null``, over the benchmark's
+    socket client: a 2.7 MB frame)."""
     b = bridge() if layers == "default" else bridge(layers=None)
     pub = client()
-    with connect(b) as fc:
+    with connect(b, transport) as fc:
         assert fc.ws.subprotocol in ("foxglove.sdk.v1", "foxglove.websocket.v1")
         ch = fc.channel("/tta/map/fused")
         assert (ch["encoding"], ch["schemaName"], ch.get("schemaEncoding")) == ("protobuf", "foxglove.Grid",

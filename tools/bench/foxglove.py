@@ -2,7 +2,8 @@
 simulator's nominal rates: a VLP-16-size cloud (~29k points) and odometry at 10 Hz, three 320x240
 cameras and their class images at 3 Hz each, a 200 x 200-cell fused map of every layer at 10 Hz (the
 fuser's rate: one per elevation map), health at 1 Hz per service; one client (tools/foxglove_client.py,
-the protocol written from the specification) subscribed to every topic.
+the protocol written from the specification, over tools/ws_socket.py: frames read in its own thread, straight
+into one buffer) subscribed to every topic.
 
 Latency: for each fused map, when the client has its Grid minus when a plain Zenoh subscriber in the same
 process has the map (the reference, measured in the same run): what the bridge adds to the cloud -> fused
@@ -28,7 +29,7 @@ import zenoh
 from common import keys
 from common import layers as L
 from common.geometry import R_BODY_OPTICAL, translation
-from common.messages import GridMap, Health, Image, Odometry, PointCloud, SemanticImage, encode, unpack
+from common.messages import GridMap, Health, Image, Odometry, PointCloud, SemanticImage, encode
 from common.settings import ZenohSettings
 from common.transport import MSGPACK, open_session
 from tools.bench.base import Benchmark
@@ -105,9 +106,13 @@ def source(endpoint: str, seconds: float) -> None:
             if now >= next_s["map"]:
                 next_s["map"] += 1 / MAP_HZ
                 seq += 1
+                stamp = time.time_ns()
+                # the stamp also as the sample's attachment: the reference subscriber reads 8 bytes, rather
+                # than copying and unpacking 2.6 MB in the measuring process just when the client's frame comes
                 pubs[keys.map_key(r, "fused")].put(encode(GridMap(
-                    stamp_ns=time.time_ns(), frame_id="odom", resolution=0.05, origin=(-5.0, -5.0),
-                    shape=(MAP_CELLS, MAP_CELLS), robot_xy=(0.0, 0.0), seq=seq, layers=d["layers"])))  # type: ignore[arg-type]
+                    stamp_ns=stamp, frame_id="odom", resolution=0.05, origin=(-5.0, -5.0),
+                    shape=(MAP_CELLS, MAP_CELLS), robot_xy=(0.0, 0.0), seq=seq, layers=d["layers"])),  # type: ignore[arg-type]
+                    attachment=stamp.to_bytes(8, "little"))
             if now >= next_s["health"]:
                 next_s["health"] += 1.0
                 for sv in keys.SERVICES:
@@ -136,10 +141,11 @@ def run(quick: bool = False) -> dict[str, float]:
     lock = threading.Lock()
 
     def on_map(sample: zenoh.Sample) -> None:
-        t = time.time_ns()  # before the decode: the reference is the arrival
-        head = unpack(sample.payload.to_bytes())
+        t = time.time_ns()  # the reference is the arrival
+        if sample.attachment is None:
+            return
         with lock:
-            zenoh_recv[int(head["stamp_ns"])] = t  # type: ignore[index]
+            zenoh_recv[int.from_bytes(sample.attachment.to_bytes(), "little")] = t
 
     with (open_session(ZenohSettings(mode="router", listen=[endpoint], connect=[])),
           open_session(ZenohSettings(mode="client", connect=[endpoint])) as session):
@@ -166,7 +172,7 @@ def run(quick: bool = False) -> dict[str, float]:
             client.close()
             time.sleep(1.0)  # let the bridge see the client gone
             idle_cpu = _cpu(proc.pid, window_s)
-            client = FoxgloveClient(f"ws://127.0.0.1:{ws_port}", timeout_s=30.0)
+            client = FoxgloveClient(f"ws://127.0.0.1:{ws_port}", timeout_s=30.0, transport="socket")
             subs = {t: client.subscribe(t) for t in topics}
             client.next_message(subs["/tta/map/fused"])
             first = len(client.messages)
