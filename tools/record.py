@@ -494,15 +494,15 @@ class Recorder:
 
     def _fail(self, e: BaseException) -> None:
         """A write that failed (disk full): kept, reported by close(); both queues stop."""
+        self._in.close()  # first: once ``error`` is seen, nothing more is taken
+        self._out.close()
         if self.error is None:
             self.error = e
             log.error("recording stopped: %s", e)
-        self._in.close()
-        self._out.close()
 
     def _prepare(self) -> None:
         try:
-            while not self._in.done():
+            while not self._in.done() and self.error is None:
                 item, ok = self._in.get(0.2)
                 if ok:
                     out = self.sink.prepare(*item)
@@ -516,7 +516,7 @@ class Recorder:
 
     def _write(self) -> None:
         try:
-            while not self._out.done():
+            while not self._out.done() and self.error is None:
                 out, ok = self._out.get(0.2)
                 if ok:
                     self.sink.emit(out)

@@ -78,9 +78,9 @@ def assert_layers_equal(a: dict[str, np.ndarray], b: dict[str, np.ndarray], skip
 def test_record_the_running_system(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     from tests.integration.test_system import all_ok, start, stop
 
-    # A 6 m map (120 x 120 cells) instead of 10 m: at the default size the maps alone are ~55 MB/s of
-    # msgpack (~110 MB/s with their Foxglove grids) and, on 2 cores shared with the whole system and a
-    # training job, the recorder falls behind and drops (counted; docs/recording.md has the figures).
+    # A 6 m map (120 x 120 cells) instead of 10 m: at the default size the system publishes ~100 MB/s and
+    # the recorder needs ~0.65 of a core (no drops on an idle 2-core machine, `tta bench record`); a test
+    # must hold on a loaded one, where this one checks the file, not the recorder's speed.
     monkeypatch.setenv("TTA_MAPPER__ELEVATION__LENGTH_M", "[6.0, 6.0]")
     sysrun = start(tmp_path)
     try:

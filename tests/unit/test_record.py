@@ -9,12 +9,14 @@ complete chunk.
 from __future__ import annotations
 
 import io
+import itertools
 import os
 import signal
 import subprocess
 import sys
 from collections import Counter, defaultdict
 from pathlib import Path
+from typing import Any
 
 import msgpack
 import numpy as np
@@ -220,6 +222,38 @@ def test_a_full_queue_drops_and_counts() -> None:
     rec.start()
     stats = rec.close()
     assert stats.key("tta/robot/odom").messages == 1 and stats.key("tta/robot/odom").undecodable == 1
+
+
+class DiskFull(io.BytesIO):
+    """A file that takes ``room`` bytes, then fails every write as a full disk does."""
+
+    def __init__(self, room: int) -> None:
+        super().__init__()
+        self.room = room
+
+    def write(self, b: Any) -> int:
+        if self.tell() + len(b) > self.room:
+            raise OSError(28, "No space left on device")
+        return super().write(b)
+
+
+def test_a_failed_write_stops_both_threads_and_is_reported() -> None:
+    sink = McapSink(DiskFull(64 * 1024), foxglove=True, chunk_size=8 * 1024, fsync=False)
+    rec = Recorder(sink).start()
+    stream, n = sample_stream(), itertools.count()
+
+    def offer_next() -> bool:
+        k, p, _ = stream[next(n) % len(stream)]
+        rec.offer(k, p)
+        return rec.error is not None
+
+    wait_for(offer_next, 60.0, 0.0, "the write to fail")
+    assert isinstance(rec.error, OSError) and rec.error.errno == 28
+    dropped = rec.stats.dropped
+    assert not rec.offer(*stream[0][:2])  # nothing is taken once the recording has failed
+    assert rec.stats.dropped == dropped + 1
+    rec.close(timeout_s=30.0)  # returns: the threads have ended, the file is left as it is
+    assert not any(t.is_alive() for t in rec._threads)
 
 
 def test_replay_plays_the_raw_channels_renamed_skipping_foxglove(tmp_path: Path) -> None:
