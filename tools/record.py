@@ -654,7 +654,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         fox_layers = None if a.foxglove_layers == ["all"] else tuple(a.foxglove_layers)
         unknown = [n for n in fox_layers or () if n not in L.ALL]
         if unknown:
-            ap.error(f"--foxglove-layers: {', '.join(unknown)} are not layer names ({', '.join(L.ALL)})")
+            ap.error(f"--foxglove-layers: unknown {', '.join(unknown)} (the layers: {', '.join(L.ALL)})")
     if not ZSTD_FASTEST <= a.zstd_level <= zstandard.MAX_COMPRESSION_LEVEL:
         ap.error(f"--zstd-level must be in [{ZSTD_FASTEST}, {zstandard.MAX_COMPRESSION_LEVEL}]")
     from common.settings import ServiceSettings
