@@ -22,16 +22,16 @@ File layout (docs/recording.md):
   time when it is the key's first. A Foxglove message takes the log time of the message it was made
   from, clamped the same way on its own topic. (Monotonic per topic, so also per channel where a key
   has channels of several schemas.)
-- **Chunks**: zstd-compressed chunks of ``chunk_size`` bytes, closed also after ``chunk_max_s``; each
-  closed chunk is flushed to the OS at once and fsynced at most ``fsync_period_s`` later (default 1 s;
-  a closed chunk waiting for its fsync is synced by the next chunk or the idle writer), so a recorder
-  killed at any moment leaves a file that reads up
-  to its last complete chunk with a streaming reader (:func:`read_messages` does that). The summary
+- **Chunks**: zstd-compressed (level :data:`ZSTD_LEVEL`) chunks of ``chunk_size`` bytes, closed also
+  after ``chunk_max_s``; each closed chunk is flushed to the OS at once and fsynced at most
+  ``fsync_period_s`` later (default 1 s; a closed chunk waiting for its fsync is synced by the next
+  chunk or the idle writer), so a recorder killed at any moment leaves a file that reads up to its
+  last complete chunk with a streaming reader (:func:`read_messages` does that). The summary
   and index come only with a clean exit.
 
-Subscriber callbacks only copy the payload into a bounded queue (:class:`Recorder`); a writer thread
-decodes, converts and writes. A full queue drops the message (counted); an undecodable payload is
-recorded raw and counted.
+Subscriber callbacks only copy the payload into a bounded queue (:class:`Recorder`); one thread
+decodes and converts, a second runs the MCAP writer. A full queue drops the message (counted); an
+undecodable payload is recorded raw and counted.
 """
 
 from __future__ import annotations
@@ -205,7 +205,6 @@ def set_zstd_level(level: int) -> None:
         raise ValueError(f"zstd level {level} outside [{ZSTD_FASTEST}, {zstandard.MAX_COMPRESSION_LEVEL}]")
     _ZSTD.level = level
     mcap.writer.zstandard = _ZSTD  # type: ignore[assignment,attr-defined]
-
 
 
 class _SyncedFile:
@@ -397,7 +396,7 @@ class McapSink:
         self._sync(self._monotonic(), force=True)
 
 
-# --- the queue and the writer thread -------------------------------------------------------------
+# --- the queues and the writer threads -----------------------------------------------------------
 
 
 class _Bounded:
@@ -678,7 +677,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    f = open(a.out, "wb")  # noqa: SIM115 - closed below, after the writer thread
+    f = open(a.out, "wb")  # noqa: SIM115 - closed below, after the writer threads
     sink = McapSink(f, foxglove=not a.no_foxglove, chunk_size=int(a.chunk_mb * 1024 * 1024), fsync=not a.no_fsync,
                    zstd_level=a.zstd_level, foxglove_layers=fox_layers)
     rec = Recorder(sink, max_queue_bytes=int(a.queue_mb * 1024 * 1024)).start()
