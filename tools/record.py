@@ -406,6 +406,7 @@ class _Bounded:
         self.max_bytes = max_bytes
         self._q: deque[tuple[Any, int]] = deque()
         self.bytes = 0
+        self.peak_bytes = 0
         self.closed = False
         self.cond = threading.Condition()
 
@@ -413,14 +414,17 @@ class _Bounded:
         """Append; when it does not fit: False at once (``block`` False), or wait for room (an item
         larger than the bound waits for an empty queue). False once closed."""
         with self.cond:
-            while not self.closed and self._q and self.bytes + size > self.max_bytes:
+            while not self.closed and self.bytes + size > self.max_bytes:
                 if not block:
                     return False
+                if not self._q:
+                    break
                 self.cond.wait(0.2)
-            if self.closed or (not block and self.bytes + size > self.max_bytes):
+            if self.closed:
                 return False
             self._q.append((item, size))
             self.bytes += size
+            self.peak_bytes = max(self.peak_bytes, self.bytes)
             self.cond.notify_all()
             return True
 
@@ -445,10 +449,6 @@ class _Bounded:
         with self.cond:
             return self.closed and not self._q
 
-    def __len__(self) -> int:
-        with self.cond:
-            return len(self._q)
-
 
 class Recorder:
     """Subscriber side: :meth:`offer` never blocks. Two threads drain it into a :class:`McapSink`: one
@@ -462,8 +462,7 @@ class Recorder:
 
     def __init__(self, sink: McapSink, max_queue_bytes: int = 512 * 1024 * 1024,
                  wall_ns: Clock = time.time_ns, max_prepared_bytes: int = 64 * 1024 * 1024) -> None:
-        self.sink, self.stats = sink, sink.stats
-        self.max_queue_bytes, self.wall_ns = max_queue_bytes, wall_ns
+        self.sink, self.stats, self.wall_ns = sink, sink.stats, wall_ns
         self._in = _Bounded(max_queue_bytes)
         self._out = _Bounded(max_prepared_bytes)
         self.error: BaseException | None = None
@@ -484,12 +483,8 @@ class Recorder:
                 self.stats.dropped += 1
                 self.stats.dropped_bytes += len(payload)
             return False
-        with self._in.cond:
-            self.stats.queue_peak_bytes = max(self.stats.queue_peak_bytes, self._in.bytes)
+        self.stats.queue_peak_bytes = self._in.peak_bytes
         return True
-
-    def queued(self) -> int:
-        return len(self._in) + len(self._out)
 
     def _fail(self, e: BaseException) -> None:
         """A write that failed (disk full): kept, reported by close(); both queues stop."""

@@ -145,7 +145,7 @@ class SocketWebSocket:
             if op == OP_PONG:
                 continue
             if op == OP_CLOSE:
-                self._close_reply(data)
+                self._shutdown(data[:2])  # echo the server's status code
                 raise WebSocketError(f"closed by the server: {data[2:].decode(errors='replace')!r}")
             if op != OP_CONT:
                 if opcode is not None:
@@ -174,10 +174,12 @@ class SocketWebSocket:
         else:
             self._send(OP_BINARY, bytes(message))
 
-    def _close_reply(self, data: bytes) -> None:
+    def _shutdown(self, payload: bytes) -> None:
+        """Send a close frame with ``payload`` unless the connection is known closed (best effort), then
+        close the socket."""
         if not self.closed:
             try:
-                self._send(OP_CLOSE, data[:2])
+                self._send(OP_CLOSE, payload)
             except OSError:
                 pass
         self.closed = True
@@ -185,11 +187,4 @@ class SocketWebSocket:
 
     def close(self) -> None:
         """The closing handshake (best effort), then the socket."""
-        if self.closed:
-            return
-        try:
-            self._send(OP_CLOSE, struct.pack("!H", 1000))
-        except OSError:
-            pass
-        self.closed = True
-        self.sock.close()
+        self._shutdown(struct.pack("!H", 1000))

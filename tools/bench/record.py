@@ -164,9 +164,7 @@ def run(quick: bool = False) -> dict[str, float]:
     for k in ("mean_msgs_per_s", "mean_bytes_per_s", "map_fused_msgs_per_s", "file_bytes_per_s",
               "recorder_cpu_share", "recorder_dropped", "queue_peak_mib"):
         fig[f"system_{k}"] = whole[k]
-    for k in [k for k in fig if k not in FIGURES]:
-        del fig[k]
-    return fig
+    return {k: v for k, v in fig.items() if k in FIGURES}  # record_once's means are for the system run
 
 
 BENCHMARK = Benchmark("record", "tta record on the simulator at nominal rates, then on the whole system: "
