@@ -240,15 +240,17 @@ class ElevationMap:
         res = g.resolution_m
         dx = p[:, 0] - (np.float32(g.origin_xy_m[0]) + (f // ny).astype(np.float32) * np.float32(res))
         dy = p[:, 1] - (np.float32(g.origin_xy_m[1]) + (f % ny).astype(np.float32) * np.float32(res))
-        d2 = {}
+        d2, k = {}, {}
         for name, sel in (("top", top), ("low", ~top)):
-            k = np.bincount(f[sel], minlength=size + 1)[cells].astype(np.float64)
-            cx = np.bincount(f[sel], weights=dx[sel], minlength=size + 1)[cells] / np.maximum(k, 1)
-            cy = np.bincount(f[sel], weights=dy[sel], minlength=size + 1)[cells] / np.maximum(k, 1)
+            k[name] = np.bincount(f[sel], minlength=size + 1)[cells].astype(np.float64)
+            cx = np.bincount(f[sel], weights=dx[sel], minlength=size + 1)[cells] / np.maximum(k[name], 1)
+            cy = np.bincount(f[sel], weights=dy[sel], minlength=size + 1)[cells] / np.maximum(k[name], 1)
             d2[name] = cx * cx + cy * cy
         margin2 = (self.params.centre_margin_cells * res) ** 2
         out = np.zeros(size + 1, bool)
-        out[cells] = d2["low"] + margin2 < d2["top"]
+        # a lower surface without points covers nothing (the top band can hold every point of a cell
+        # whose points' deviations differ widely: the band is per point, the two-surface test per cell)
+        out[cells] = (k["low"] > 0) & (d2["low"] + margin2 < d2["top"])
         return out
 
     def _fuse(self, cells: NDArray[np.int64], z: F32, var_z: F32) -> tuple[int, int, float | None]:

@@ -242,7 +242,7 @@ def roughness_m(elevation: NDArray[np.floating], radius_cells: int = 1) -> Grid:
 
 def compute_features(elevation: NDArray[np.floating], resolution_m: float, step_radius_cells: int = 0,
                      roughness_radius_cells: int = 1, slope_radius_cells: int = 0,
-                     variance: NDArray[np.floating] | None = None) -> dict[str, Grid]:
+                     variance: NDArray[np.floating] | None = None, slope_edge_aware: bool = False) -> dict[str, Grid]:
     """All geometric feature layers of one elevation layer, keyed by :mod:`common.layers` names.
 
     :param elevation: heights [m], float (nx, ny), NaN = unknown.
@@ -252,13 +252,16 @@ def compute_features(elevation: NDArray[np.floating], resolution_m: float, step_
     :param slope_radius_cells: 0 = :func:`slope_deg` (central differences), r > 0 =
         :func:`common.kernels.plane_fit.slope_plane_deg` over the (2r+1)^2 window, weighted by ``variance``.
     :param variance: height variance per cell [m^2] for the plane fit's weights (None: equal weights).
+    :param slope_edge_aware: the plane fit's window, of the nine that hold the cell, that fits best
+        (``slope_plane_deg(edge_aware=True)``), instead of the centred one.
     :returns: ``{SLOPE_DEG: [deg], STEP_M: [m], ROUGHNESS_M: [m]}``, each float32 (nx, ny).
     """
     r = _check_radius(step_radius_cells)
     rs = _check_radius(slope_radius_cells)
     z = _as_grid(elevation)
     return {
-        layers.SLOPE_DEG: slope_deg(z, resolution_m) if rs == 0 else slope_plane_deg(z, resolution_m, rs, variance),
+        layers.SLOPE_DEG: slope_deg(z, resolution_m) if rs == 0 else slope_plane_deg(z, resolution_m, rs, variance,
+                                                                                       slope_edge_aware),
         layers.STEP_M: step_m(z) if r == 0 else step_window_m(z, r),
         layers.ROUGHNESS_M: roughness_m(z, roughness_radius_cells),
     }

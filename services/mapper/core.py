@@ -60,7 +60,8 @@ def features(elev: F32, resolution_m: float, p: MapperParams, variance: F32 | No
     weights_var = None if variance is None else variance + np.float32(p.slope_variance_floor_m2)
     return compute_features(elev, resolution_m, step_radius_cells=p.step_radius_cells,
                             roughness_radius_cells=p.roughness_radius_cells,
-                            slope_radius_cells=p.slope_radius_cells, variance=weights_var)
+                            slope_radius_cells=p.slope_radius_cells, variance=weights_var,
+                            slope_edge_aware=p.slope_edge_aware)
 
 
 class MapBuilder:

@@ -41,7 +41,7 @@ class MapperParams(BaseModel):
     sgbm_block_size: int = Field(9, ge=1, description="matching window side [px] (odd)")
     sgbm_uniqueness_ratio: int = Field(40, ge=0, le=100,
                                        description="margin [%] by which a match's cost must beat the runner-up")
-    sgbm_min_texture: float = Field(2.0, ge=0.0, description="grey-level std over the matching window below "
+    sgbm_min_texture: float = Field(8.0, ge=0.0, description="grey-level std over the matching window below "
                                                             "which a match is dropped (flat patches match anywhere)")
     sgbm_prefilter_sigma_px: float = Field(1.5, ge=0.0, le=5.0, description="Gaussian blur [px] of both images "
                                            "before matching, against pixel-wise sensor noise (0: none)")
@@ -58,6 +58,11 @@ class MapperParams(BaseModel):
     slope_radius_cells: int = Field(
         3, ge=0, le=10, description="0: slope from central differences; >0: from a plane fitted over the (2r+1)^2 "
                                     "window, weighted by the cells' inverse height variances")
+    slope_edge_aware: bool = Field(
+        True, description="the plane fit's window, of the nine of its size that hold the cell (centred, or r cells "
+                          "off along either axis or both), that fits its heights best (an off-centre one must fit "
+                          "twice as well): a cell next to a step takes the slope of its own side (false: always "
+                          "the centred window)")
     slope_variance_floor_m2: float = Field(
         4e-4, ge=0.0, description="added to each cell's variance for the plane fit's weights: the terrain's own "
                                   "departure from a plane, so a few very certain cells do not outweigh the rest")

@@ -17,7 +17,7 @@ log = logging.getLogger(__name__)
 pytestmark = pytest.mark.slow
 START = {"lanes": 19.0, "blocks": 0.0}
 NEAR_BINS = 3  # 0-0.5, 0.5-1, 1-2 m
-FEATURES = ("step_cm", "roughness_cm")
+FEATURES = ("step_cm", "roughness_cm", "slope_deg")
 
 
 def near(run: Run, which: str = "map") -> dict[str, list[float]]:
@@ -28,7 +28,7 @@ def near(run: Run, which: str = "map") -> dict[str, list[float]]:
 
 @pytest.fixture(scope="module", params=["lanes", "blocks"])
 def moving(request: pytest.FixtureRequest) -> Run:
-    return drive(0, START[request.param], 15.0, stereo_depth=True, course=request.param)
+    return drive(0, START[request.param], 25.0, stereo_depth=True, course=request.param)
 
 
 @pytest.fixture(scope="module", params=["lanes", "blocks"])
@@ -65,6 +65,9 @@ def test_an_optimistic_noise_model_still_beats_the_plain_mean() -> None:
 
 
 def test_near_field_slope_from_the_plane_fit_with_depth(moving: Run) -> None:
+    """Below 1 deg within 1 m on both courses, with edge-aware windows. Measured: lanes 0.32 / 0.35, blocks
+    0.57 / 0.67 deg (its first 15 s, the kerbs nearest the start: 0.86 / 1.03; centred windows over 40 s:
+    2.06 / 2.60, docs/accuracy.md)."""
     slope = moving.summary()["mae"]["slope_deg"][:2]  # type: ignore[index]
     log.info("near-field slope MAE %s deg", slope)
-    assert max(slope) < 2.5  # measured: lanes 0.36 / 0.50, blocks 1.18 / 1.50
+    assert max(slope) < 1.0

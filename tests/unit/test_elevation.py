@@ -140,6 +140,26 @@ def test_a_two_surface_cell_takes_the_surface_over_its_centre() -> None:
     assert at(m, 0, 0)[0] == pytest.approx(0.3)
 
 
+def test_a_two_surface_cell_whose_top_band_holds_every_point_keeps_its_height() -> None:
+    """The two-surface test is per cell (spread against the harmonic-mean deviation), the top band per
+    point (5 sigma_i): a precise point over 30 vague ones 40 cm lower (sigma 1 and 10 cm, as stereo
+    matches of one cell can be) is two surfaces whose top band holds all 31 points. Such a cell keeps
+    the band's mean; an empty lower surface covers nothing (it once 'covered the centre', and the cell
+    became unknown)."""
+    # all in the cell's +x half, so the top's centroid lies off the centre (an empty surface's centroid
+    # used to count as the centre itself)
+    low = [[x, y, -0.3] for x in (0.02, 0.03, 0.04) for y in np.linspace(-0.04, 0.04, 10)]
+    pts = np.array([[0.03, 0.0, 0.1], *low], np.float32)
+    var = np.array([1e-4] + [1e-2] * 30)
+    m = ElevationMap(P)
+    cells, z, var_z, count = m.reduce_scan(pts, var)
+    w = 1.0 / var
+    assert len(cells) == 1 and count[0] == 31
+    assert z[0] == pytest.approx(float((w * pts[:, 2]).sum() / w.sum()), abs=1e-6)
+    m.integrate(pts, var, 0.0)
+    assert np.isfinite(at(m, 0, 0)[0])
+
+
 def test_points_of_a_scan_are_reduced_by_inverse_variance() -> None:
     m = ElevationMap(P)
     m.integrate(np.array([[0, 0, 0.0], [0, 0, 0.03]], np.float32), np.array([1e-4, 2e-4]), 0.0)

@@ -28,14 +28,16 @@ class Truth:
 
 
 def truth_on(geom: GridGeometry, world: World, t_s: float, tunables: Tunables,
-             step_radius_cells: int = 0, roughness_radius_cells: int = 1, slope_radius_cells: int = 0) -> Truth:
+             step_radius_cells: int = 0, roughness_radius_cells: int = 1, slope_radius_cells: int = 0,
+             slope_edge_aware: bool = False) -> Truth:
     """Sample the true heightfield and classes (person at ``t_s``) at ``geom``'s cell centres and derive
     the features and the fused score with the same kernels and tunables as the system."""
     x, y = geom.cell_centers()
     elev = np.asarray(world.height_at(x, y, t_s), np.float32)
     cls = np.asarray(world.class_at(x, y, t_s), np.uint8)
     feats = compute_features(elev, geom.resolution_m, step_radius_cells=step_radius_cells,
-                             roughness_radius_cells=roughness_radius_cells, slope_radius_cells=slope_radius_cells)
+                             roughness_radius_cells=roughness_radius_cells, slope_radius_cells=slope_radius_cells,
+                             slope_edge_aware=slope_edge_aware)
     g = geometric_score(feats[L.SLOPE_DEG], feats[L.STEP_M], feats[L.ROUGHNESS_M], tunables.traversability)
     t_a = appearance_score(cls, tunables.class_score_table())
     f = tunables.fusion
