@@ -94,27 +94,18 @@ def slope_plane_deg(elevation: NDArray[np.floating], resolution_m: float, radius
     zw = np.zeros_like(z)
     if used.any():  # a reference height out of the sums, as for roughness (large altitudes)
         zw[used] = z[used] - np.float32(z[used].mean())
-    fit = _fit(zw, w, used, float(resolution_m), r, residual=edge_aware)
-    if edge_aware:
-        grad = _best_window(fit, r)
-    else:
-        grad = np.where(fit.ok, fit.grad, np.float32(np.nan)).astype(np.float32)
+    grad, residual = _fit(zw, w, used, float(resolution_m), r, residual=edge_aware)
+    if residual is not None:
+        grad = _best_window(grad, residual, r)
     ok = known & np.isfinite(grad)
     out = np.full(z.shape, np.nan, np.float32)
     out[ok] = np.degrees(np.arctan(grad[ok]))
     return out
 
 
-class _Fit:
-    """Per-window plane fits: gradient norm, residual variance [m^2] (when asked for), validity."""
-
-    def __init__(self, grad: Grid, residual: Grid | None, ok: NDArray[np.bool_]) -> None:
-        self.grad, self.residual, self.ok = grad, residual, ok
-
-
-def _fit(zw: Grid, w: Grid, used: NDArray[np.bool_], res: float, r: int, residual: bool) -> _Fit:
-    """The plane of every (2r+1)^2 window, indexed by the window's centre cell; with ``residual``, also
-    its residual variance."""
+def _fit(zw: Grid, w: Grid, used: NDArray[np.bool_], res: float, r: int, residual: bool) -> tuple[Grid, Grid | None]:
+    """The plane of every (2r+1)^2 window, indexed by the window's centre cell: its gradient norm (NaN
+    where the window has no plane) and, with ``residual``, its residual variance [m^2] (+inf there)."""
     wz = w * zw
     # Window sums in each window's own coordinates (offsets -r..r cells from its centre): correlation
     # kernels, so the moments stay small.
@@ -139,18 +130,18 @@ def _fit(zw: Grid, w: Grid, used: NDArray[np.bool_], res: float, r: int, residua
             # the residual variance, unbiased for the plane's three parameters: a window with few cells
             # fits them closely by chance and is not preferred for it
             mse = np.maximum(czz - b * cxz - c * cyz, 0.0) / sw * n / np.maximum(n - 3.0, 0.5)
-    return _Fit(grad.astype(np.float32), None if mse is None else mse.astype(np.float32), ok)
+            mse = np.where(ok, mse, np.float32(np.inf)).astype(np.float32)
+    return np.where(ok, grad, np.float32(np.nan)).astype(np.float32), mse
 
 
-def _best_window(fit: _Fit, r: int) -> Grid:
+def _best_window(grad_c: Grid, residual: Grid, r: int) -> Grid:
     """Per cell, the gradient of the best-fitting valid window among the nine that hold it (offsets
     -r, 0, r along each axis; the off-centre ones handicapped by :data:`OFF_CENTRE_FACTOR`); NaN where
     none is valid. Ties go to the centred window."""
-    assert fit.residual is not None
-    nx, ny = fit.grad.shape
+    nx, ny = grad_c.shape
     pad = ((r, r), (r, r))
-    mse = np.pad(np.where(fit.ok, fit.residual, np.float32(np.inf)), pad, constant_values=np.inf)
-    grad = np.pad(np.where(fit.ok, fit.grad, np.float32(np.nan)), pad, constant_values=np.nan)
+    mse = np.pad(residual, pad, constant_values=np.inf)
+    grad = np.pad(grad_c, pad, constant_values=np.nan)
     best_mse = mse[r:r + nx, r:r + ny].copy()
     best: Grid = grad[r:r + nx, r:r + ny].copy()
     for di in (-r, 0, r):

@@ -71,9 +71,7 @@ def lap(stereo: bool) -> dict[str, float]:
         for p in PATCHES.values():
             r = p.rect
             if 0.5 <= float(np.hypot(max(r.x0 - rx, 0, rx - r.x1), max(r.y0 - ry, 0, ry - r.y1))) <= 3.0:
-                truth = truth or truth_on(geometry_of(fused), rig.world, t_s, t, prm.step_radius_cells,
-                                          prm.roughness_radius_cells, prm.slope_radius_cells,
-                                          prm.slope_edge_aware)
+                truth = truth or truth_on(geometry_of(fused), rig.world, t_s, t, prm)
                 for key, value in _reading(fused, p, truth).items():
                     seen.setdefault(p.name if key == "reading" else f"{p.name}/{key}", []).append(value)
 

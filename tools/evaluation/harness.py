@@ -139,8 +139,7 @@ def _score(fused: GridMap, rig: Rig, t: Tunables, p: MapperParams, t_s: float, r
            mean: RunningMean) -> None:
     g = geometry_of(fused)
     layers = dict(fused.layers)
-    truth = truth_on(g, rig.world, t_s, t, p.step_radius_cells, p.roughness_radius_cells, p.slope_radius_cells,
-                     p.slope_edge_aware)
+    truth = truth_on(g, rig.world, t_s, t, p)
     run.accuracy.add(g, layers, truth, fused.robot_xy, rig.world.patches())
     ref = mean.elevation_on(g)
     run.reference.add(g, {L.ELEVATION: ref, **features(ref, g.resolution_m, p)}, truth, fused.robot_xy,

@@ -12,6 +12,8 @@ from common.geometry import GridGeometry
 from common.kernels.features import compute_features
 from common.kernels.traversability import appearance_score, fuse, geometric_score
 from common.settings import Tunables
+from services.mapper.core import features
+from services.mapper.settings import MapperParams
 from services.sim.world import World
 
 F32 = NDArray[np.float32]
@@ -28,16 +30,16 @@ class Truth:
 
 
 def truth_on(geom: GridGeometry, world: World, t_s: float, tunables: Tunables,
-             step_radius_cells: int = 0, roughness_radius_cells: int = 1, slope_radius_cells: int = 0,
-             slope_edge_aware: bool = False) -> Truth:
+             params: MapperParams | None = None) -> Truth:
     """Sample the true heightfield and classes (person at ``t_s``) at ``geom``'s cell centres and derive
-    the features and the fused score with the same kernels and tunables as the system."""
+    the features and the fused score with the same kernels and tunables as the system: the mapper's
+    feature settings ``params`` (:func:`services.mapper.core.features`, unweighted), or without them the
+    kernels' defaults (4-neighbour step, central-difference slope)."""
     x, y = geom.cell_centers()
     elev = np.asarray(world.height_at(x, y, t_s), np.float32)
     cls = np.asarray(world.class_at(x, y, t_s), np.uint8)
-    feats = compute_features(elev, geom.resolution_m, step_radius_cells=step_radius_cells,
-                             roughness_radius_cells=roughness_radius_cells, slope_radius_cells=slope_radius_cells,
-                             slope_edge_aware=slope_edge_aware)
+    feats = (compute_features(elev, geom.resolution_m) if params is None
+             else features(elev, geom.resolution_m, params))
     g = geometric_score(feats[L.SLOPE_DEG], feats[L.STEP_M], feats[L.ROUGHNESS_M], tunables.traversability)
     t_a = appearance_score(cls, tunables.class_score_table())
     f = tunables.fusion
