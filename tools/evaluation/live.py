@@ -78,8 +78,7 @@ def _listen(router: str, seed: int, duration_s: float) -> dict[str, object]:
             end = end or time.monotonic() + duration_s
             t_s = (m.stamp_ns - listener.t0_ns) / 1e9
             g = geometry_of(m)
-            truth = truth_on(g, world, t_s, tunables,
-                             params.model_copy(update={"slope_radius_cells": 0, "slope_edge_aware": False}))
+            truth = truth_on(g, world, t_s, tunables, params)
             acc.add(g, dict(m.layers), truth, m.robot_xy, world.patches())
         for s in listener.subs:
             s.undeclare()
