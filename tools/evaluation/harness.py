@@ -31,7 +31,7 @@ from services.sim.courses import EXTENTS
 from services.sim.courses import CourseName as Course
 from services.sim.rig import Capture, Rig
 from services.sim.settings import OdomParams, SimParams
-from tools.evaluation.metrics import Accuracy
+from tools.evaluation.metrics import Accuracy, same_cells
 from tools.evaluation.truth import truth_on
 from tools.reference_maps import RunningMean
 
@@ -100,7 +100,7 @@ def drive(seed: int = 0, start_s_m: float = 21.0, duration_s: float = 28.0, ster
     mean = RunningMean((x0 - margin, y0 - margin, x1 + margin, y1 + margin), p.elevation.resolution_m)
     seg = FrameSegmenter(load_slots(segmenter or SegmenterParams()), t.segmenter)
     fusion = Fusion(ServiceSettings().stale_after_s)
-    run = Run(Accuracy())
+    run = Run(Accuracy(keep_cells=True))
     fused: GridMap | None = None
     elevation: GridMap | None = None
     next_snapshot = snapshot_every_s
@@ -154,7 +154,8 @@ def evaluate(seed: int = 0, duration_s: float = 28.0, start_s_m: float = 21.0,
              camera_style: str | None = None) -> dict[str, object]:
     """LiDAR-only and LiDAR + stereo depth runs over the same drive (and, with ``pairs``, LiDAR + the
     cameras' rectified pairs through the mapper's matcher), and (``static_s`` > 0) the same standing still
-    at its start for ``static_s``; their summaries side by side, each with its plain-mean reference.
+    at its start for ``static_s``; their summaries side by side, each with its plain-mean reference, and
+    (``same_cells``) each camera run against the LiDAR alone on the cells both know near the robot.
     ``sensor_height_m``: the LiDAR mast's height (None: the simulator's 0.8 m); ``camera_style`` as in
     :func:`drive`."""
     out: dict[str, object] = {"seed": seed, "duration_s": duration_s, "start_s_m": start_s_m, "course": course,
@@ -168,10 +169,15 @@ def evaluate(seed: int = 0, duration_s: float = 28.0, start_s_m: float = 21.0,
         runs += [("lidar_static", False, False, static_s, 0.0), ("lidar_stereo_static", True, False, static_s, 0.0)]
         if pairs:
             runs += [("lidar_pairs_static", True, True, static_s, 0.0)]
+    done: dict[str, Run] = {}
     for name, stereo, from_pairs, seconds, speed in runs:
         t0 = time.perf_counter()
-        out[name] = drive(seed, start_s_m, seconds, stereo_depth=stereo, segmenter=segmenter, course=course,
-                          speed_mps=speed, stereo_pairs=from_pairs, sensor_height_m=sensor_height_m,
-                          camera_style=camera_style).summary()
+        done[name] = drive(seed, start_s_m, seconds, stereo_depth=stereo, segmenter=segmenter, course=course,
+                           speed_mps=speed, stereo_pairs=from_pairs, sensor_height_m=sensor_height_m,
+                           camera_style=camera_style)
+        out[name] = done[name].summary()
         out[name + "_wall_s"] = round(time.perf_counter() - t0, 1)
+    out["same_cells"] = {name: same_cells(done[name.replace("_stereo", "").replace("_pairs", "")].accuracy,
+                                          done[name].accuracy)
+                         for name in done if "_stereo" in name or "_pairs" in name}
     return out

@@ -23,6 +23,26 @@ FEATURES = {L.STEP_M: ("step_cm", 100.0), L.ROUGHNESS_M: ("roughness_cm", 100.0)
 #: The paper's step (largest difference to the 4-neighbours), from the elevation of map and truth alike,
 #: next to the published ``step_m`` (highest minus lowest in the step window), which is another quantity.
 PAPER_STEP = "step_4n_cm"
+#: Cells within this range [m] of the robot are kept per snapshot (``Accuracy(keep_cells=True)``) so that
+#: two maps of the same drive can be compared on the cells both know (:func:`same_cells`).
+SAME_CELLS_WITHIN_M = 2.0
+
+
+@dataclass(frozen=True)
+class CellErrors:
+    """One snapshot's scored cells within :data:`SAME_CELLS_WITHIN_M`: world cell keys, range bin, and
+    ``|map - truth|`` per feature in the table's unit."""
+
+    key: NDArray[np.int64]
+    bin: NDArray[np.int64]
+    err: dict[str, NDArray[np.float32]]
+
+
+def _cell_keys(x: NDArray[np.float64], y: NDArray[np.float64], res: float) -> NDArray[np.int64]:
+    """A key per cell centre that is the same in any map of the same resolution (cell centres lie on the
+    lattice ``k * res``): ``ix * 2^32 + iy`` with ``ix, iy`` the lattice indices."""
+    ix, iy = np.rint(x / res).astype(np.int64), np.rint(y / res).astype(np.int64)
+    return np.asarray(ix * (1 << 32) + iy, np.int64)
 
 
 @dataclass
@@ -44,6 +64,8 @@ class Accuracy:
     class_agree_fused: NDArray[np.int64] = field(default_factory=lambda: np.zeros(N_CLASSES, np.int64))
     class_agree_geometric: NDArray[np.int64] = field(default_factory=lambda: np.zeros(N_CLASSES, np.int64))
     patches: dict[str, list[dict[str, float]]] = field(default_factory=lambda: defaultdict(list))
+    keep_cells: bool = False
+    cells: list[CellErrors] = field(default_factory=list)
 
     def add(self, geom: GridGeometry, layers: dict[str, NDArray[np.float32]], truth: Truth,
             robot_xy: tuple[float, float], patches: tuple[Patch, ...]) -> None:
@@ -62,6 +84,8 @@ class Accuracy:
             both4 = both & np.isfinite(step4_map) & np.isfinite(step4_true)
             self.count_4n[i] += both4.sum()
             self.abs_err[PAPER_STEP][i] += 100.0 * np.abs(step4_map[both4] - step4_true[both4]).sum()
+        if self.keep_cells:
+            self._keep(geom, x, y, r, layers, truth)
         near = r < BINS_M[-1]
         self.coverable += int(near.sum())
         self.covered += int((near & known).sum())
@@ -86,6 +110,15 @@ class Accuracy:
                                                           minlength=N_CLASSES).astype(np.int64)
         for p in patches:
             self._patch(p, x, y, layers, truth)
+
+    def _keep(self, geom: GridGeometry, x: NDArray[np.float64], y: NDArray[np.float64], r: NDArray[np.float64],
+              layers: dict[str, NDArray[np.float32]], truth: Truth) -> None:
+        sel = (r < SAME_CELLS_WITHIN_M) & np.all(
+            [np.isfinite(layers[k]) & np.isfinite(truth.features[k]) for k in FEATURES], 0)
+        self.cells.append(CellErrors(
+            _cell_keys(x[sel], y[sel], geom.resolution_m), np.searchsorted(BINS_M, r[sel], side="right") - 1,
+            {name: (unit * np.abs(layers[k][sel] - truth.features[k][sel])).astype(np.float32)
+             for k, (name, unit) in FEATURES.items()}))
 
     def _patch(self, p: Patch, x: NDArray[np.float64], y: NDArray[np.float64], layers: dict[str, NDArray[np.float32]],
                truth: Truth) -> None:
@@ -125,3 +158,34 @@ class Accuracy:
             "patches": {name: {k: round(float(np.median([s[k] for s in snaps])), 3) for k in snaps[0]}
                         for name, snaps in self.patches.items()},
         }
+
+
+def same_cells(base: Accuracy, other: Accuracy) -> dict[str, object]:
+    """Two maps of the same drive (the same snapshots, both kept with ``keep_cells``), compared on the
+    cells both know within :data:`SAME_CELLS_WITHIN_M`, per range bin: MAE of each, and the cells only
+    ``other`` knows (how many, and its MAE there). A map that knows more cells (a camera filling what the
+    LiDAR cannot see) is otherwise scored over harder cells than the one it is compared with.
+
+    :raises ValueError: when either kept no cells or they hold different numbers of snapshots.
+    """
+    if not base.cells or len(base.cells) != len(other.cells):
+        raise ValueError(f"snapshots kept: {len(base.cells)} and {len(other.cells)}; expected the same, > 0")
+    nb = int(np.searchsorted(BINS_M, SAME_CELLS_WITHIN_M))
+    names = [name for name, _ in FEATURES.values()]
+    tot = {part: {n: np.zeros(nb) for n in names} for part in ("base", "other", "other_only")}
+    count = {part: np.zeros(nb) for part in ("common", "other_only", "base_only")}
+    for a, b in zip(base.cells, other.cells, strict=True):
+        _, ia, ib = np.intersect1d(a.key, b.key, assume_unique=True, return_indices=True)
+        only_b = np.setdiff1d(np.arange(len(b.key)), ib, assume_unique=True)
+        count["common"] += np.bincount(a.bin[ia], minlength=nb)[:nb]
+        count["other_only"] += np.bincount(b.bin[only_b], minlength=nb)[:nb]
+        count["base_only"] += np.bincount(a.bin, minlength=nb)[:nb] - np.bincount(a.bin[ia], minlength=nb)[:nb]
+        for n in names:
+            tot["base"][n] += np.bincount(a.bin[ia], weights=a.err[n][ia], minlength=nb)[:nb]
+            tot["other"][n] += np.bincount(a.bin[ia], weights=b.err[n][ib], minlength=nb)[:nb]
+            tot["other_only"][n] += np.bincount(b.bin[only_b], weights=b.err[n][only_b], minlength=nb)[:nb]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mae = {part: {n: (v / count["common" if part != "other_only" else "other_only"]).round(3).tolist()
+                      for n, v in per.items()} for part, per in tot.items()}
+    return {"bins_m": list(BINS_M[:nb + 1]), "cells": {k: v.astype(int).tolist() for k, v in count.items()},
+            "mae": mae}

@@ -45,6 +45,8 @@ def table7(res: dict[str, Any]) -> str:
             for feat in PAPER_TABLE7_NEAR:
                 lines.append(_row(feat, res["lidar_pairs_static"]["mae"][feat],
                                   res["lidar_pairs_static"]["reference"]["mae"][feat]))
+    if "same_cells" in res:
+        lines.append(same_cells_table(res["same_cells"]))
     for key in ("tiers",):
         if key in res["lidar"]:
             lines.append(f"{'segmenter tiers (frames)':28s} {res['lidar'][key]} | {res['lidar_stereo'][key]}")
@@ -52,6 +54,25 @@ def table7(res: dict[str, Any]) -> str:
         a, b = res["lidar"][key], res["lidar_stereo"][key]
         lines.append(f"{key:28s} {a if a is None else round(a, 3)!s:>8} | {b if b is None else round(b, 3)!s:>8}")
     lines.append(agreement_by_class(res))
+    return "\n".join(lines)
+
+
+def same_cells_table(same: dict[str, Any]) -> str:
+    """Each camera run against the LiDAR alone on the cells both know (``harness.evaluate``), and the
+    cells only the camera run knows: its MAE there and their share of its cells."""
+    lines = []
+    for name, s in same.items():
+        bins = s["bins_m"]
+        labels = [f"{bins[i]:g}-{bins[i + 1]:g} m" for i in range(len(bins) - 1)]
+        common, only = s["cells"]["common"], s["cells"]["other_only"]
+        share = [o / max(c + o, 1) for c, o in zip(common, only, strict=True)]
+        lines.append(f"{name} against the LiDAR alone on the cells both know (LiDAR alone | {name}); "
+                     f"right, where only {name} knows: its MAE (share of its cells)")
+        lines.append(f"{'feature':14s}" + "".join(f"{lab:>18s}" for lab in labels) + "   "
+                     + "".join(f"{lab:>14s}" for lab in labels))
+        for feat, base in s["mae"]["base"].items():
+            lines.append(_row(feat, base, s["mae"]["other"][feat]) + "   " + "".join(
+                f"{m:7.2f} ({f:3.0%})" for m, f in zip(s["mae"]["other_only"][feat], share, strict=True)))
     return "\n".join(lines)
 
 
