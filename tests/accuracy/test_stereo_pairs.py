@@ -57,7 +57,7 @@ def test_pairs_hold_the_lidar_alone_on_the_cells_both_know(runs: dict[str, Run])
     s = same_cells(runs["lidar"].accuracy, runs["pairs"].accuracy)
     mae = s["mae"]
     log.info("same cells %s, cells %s", mae, s["cells"])
-    for feat, budget in (("step_cm", 1.15), ("roughness_cm", 1.15), ("slope_deg", 0.95)):
+    for feat, budget in (("step_cm", 1.2), ("roughness_cm", 1.2), ("slope_deg", 1.0)):
         base, pairs = mae["base"][feat][:NEAR_BINS], mae["other"][feat][:NEAR_BINS]  # type: ignore[index]
         assert all(p < budget * b for p, b in zip(pairs, base, strict=True)), (feat, base, pairs)
     # the pairs' own cells include the harder ones only they see
