@@ -13,6 +13,11 @@ measurement ``(z, var_z)``:
   ``centre_margin_cells``; ``centre_surface`` False: always the top). An edge is not averaged away, and
   the top of an edge that only reaches into a cell's far side (a riser's face, range noise along a
   grazing ray) is not taken as the height of the cell in front of it;
+- a dense source (a camera's depth or stereo points) samples a cell over its whole area, and on textured
+  or sloping ground the area's mean is not the height at the cell's centre, which is the cell's value
+  (the features take differences of cell values; the truth samples centres): where one scan gives a cell
+  at least ``centre_kernel_min_points`` points, each is weighted by a Gaussian of
+  ``centre_kernel_sigma_cells`` about the centre (a kernel regression at the centre);
 - ``var_z`` is honest: the larger of ``1 / sum(1/var_i)`` and the empirical ``s^2 / n`` (a noise model
   that is too optimistic does not make the map overconfident), scaled by ``n / min(n, k)`` for
   sensors whose points are not independent (``k`` independent points per cell: stereo depth pixels
@@ -89,6 +94,13 @@ class ElevationParams(BaseModel):
                                                 "module doc for when it acts)")
     empirical_variance: bool = Field(True, description="a cell's measurement variance is at least its points' "
                                                        "spread / n (False: the noise model alone)")
+    centre_kernel_sigma_cells: float = Field(
+        0.5, ge=0.0, le=10.0, description="dense sources (camera depth, stereo): a cell's points weighted by a "
+                                          "Gaussian of this sigma about its centre, so that the cell reads the "
+                                          "height at its centre, not its area's mean [cells] (0: off)")
+    centre_kernel_min_points: int = Field(
+        8, ge=1, description="the centre kernel applies to a cell only when one scan gives it at least this many "
+                             "points (fewer: weighting throws away the little there is)")
     reset_after_scans: int = Field(2, ge=1, le=127,
                                    description="measurements in a row that must see a taller surface before a "
                                                "cell takes it")
@@ -165,17 +177,17 @@ class ElevationMap:
     # --- measurement ----------------------------------------------------------------------------
     def integrate(self, points: NDArray[np.floating], variances: NDArray[np.floating], now_s: float,
                   source_bit: int = 0, ray_origin: NDArray[np.floating] | None = None,
-                  independent_per_cell: int | None = None) -> ScanStats:
+                  independent_per_cell: int | None = None, dense: bool = False) -> ScanStats:
         """Fuse one scan: (N, 3) points [m, map frame] with per-point height variances [m^2].
 
         ``ray_origin`` (the sensor position) enables clearing along the scan's rays;
-        ``independent_per_cell`` bounds how many of a cell's points count as independent (None: all).
-        Order-independent.
+        ``independent_per_cell`` bounds how many of a cell's points count as independent (None: all);
+        ``dense`` (a camera's depth or stereo) applies the centre kernel. Order-independent.
         """
         cleared = self.clear_seen_through(ray_origin, points) if ray_origin is not None else 0
         scale = self.noise_scale.get(source_bit, 1.0)
         cells, z, var_z, count = self.reduce_scan(points, variances if scale == 1.0 else np.asarray(variances) * scale,
-                                                  independent_per_cell)
+                                                  independent_per_cell, dense)
         if len(cells) == 0:
             return ScanStats(0, 0, 0, cleared)
         reset, below, nis = self._fuse(cells, z, var_z)
@@ -189,8 +201,10 @@ class ElevationMap:
         return ScanStats(len(cells), reset, below, cleared)
 
     def reduce_scan(self, points: NDArray[np.floating], variances: NDArray[np.floating],
-                    independent_per_cell: int | None = None) -> tuple[NDArray[np.int64], F32, F32, F32]:
-        """Per-cell measurement of one scan: (flat cell index, z, var_z, point count); see the module doc."""
+                    independent_per_cell: int | None = None,
+                    dense: bool = False) -> tuple[NDArray[np.int64], F32, F32, F32]:
+        """Per-cell measurement of one scan: (flat cell index, z, var_z, point count); see the module doc.
+        ``dense``: weight the points of well-covered cells towards the cell's centre (:meth:`_centre_kernel`)."""
         prm = self.params
         size = self.geom.shape[0] * self.geom.shape[1]
         p = np.asarray(points, np.float32)
@@ -201,6 +215,8 @@ class ElevationMap:
             return cells, np.empty(0, np.float32), np.empty(0, np.float32), np.empty(0, np.float32)
         var = np.maximum(np.asarray(variances, np.float64), prm.min_variance_m2 * 1e-2)
         w = 1.0 / var
+        if dense and prm.centre_kernel_sigma_cells > 0:
+            w *= self._centre_kernel(p, flat, n)
         # heights about the scan's mean: the second moment in float64 then loses nothing to cancellation
         # (heights within +-100 m of it: below 1e-12 m^2)
         z_ref = float(p[:, 2].mean())
@@ -227,6 +243,22 @@ class ElevationMap:
         if independent_per_cell is not None:
             var_z *= nc / np.minimum(nc, float(independent_per_cell))
         return cells, (m + z_ref).astype(np.float32), var_z.astype(np.float32), nc.astype(np.float32)
+
+    def _centre_kernel(self, p: F32, flat: NDArray[np.int64], n: NDArray[np.int64]) -> NDArray[np.float64]:
+        """Per point, ``exp(-d^2 / (2 (sigma res)^2))`` with ``d`` its distance from its cell's centre, where
+        the scan gives the cell at least ``centre_kernel_min_points`` points (1 elsewhere, and outside the
+        grid). A camera samples a cell over its whole area, and the area's mean is not the height at the
+        centre (the cell's value, as the features and the truth read it) on textured or sloping ground: the
+        kernel makes the cell's estimate a kernel regression at its centre."""
+        g = self.geom
+        ny, res = g.shape[1], np.float32(g.resolution_m)
+        inside = flat < n.size
+        f = np.where(inside, flat, 0)
+        dx = p[:, 0] - (np.float32(g.origin_xy_m[0]) + (f // ny).astype(np.float32) * res)
+        dy = p[:, 1] - (np.float32(g.origin_xy_m[1]) + (f % ny).astype(np.float32) * res)
+        s2 = np.float32(2.0) * (np.float32(self.params.centre_kernel_sigma_cells) * res) ** 2
+        k = np.exp(-(dx * dx + dy * dy) / s2).astype(np.float64)
+        return np.where(inside & (n[f] >= self.params.centre_kernel_min_points), k, 1.0)
 
     def _lower_at_centre(self, p: F32, f: NDArray[np.int64], top: NDArray[np.bool_], cells: NDArray[np.int64],
                          size: int) -> NDArray[np.bool_]:

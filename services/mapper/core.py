@@ -129,7 +129,8 @@ class MapBuilder:
         clear = m.kind == "lidar" and self.params.visibility and m.origin is not None
         stats = self.map.integrate(m.points, m.variance, now_s, self.source_bit(stream),
                                    m.origin if clear else None,
-                                   None if m.kind == "lidar" else self.params.depth_independent_points)
+                                   None if m.kind == "lidar" else self.params.depth_independent_points,
+                                   dense=m.kind != "lidar")
         self.data_stamp_ns = max(self.data_stamp_ns, stamp_ns)
         return Integration(stream, stamp_ns, len(m.points), stats)
 

@@ -65,8 +65,8 @@ def test_an_optimistic_noise_model_still_beats_the_plain_mean() -> None:
 
 
 def test_near_field_slope_from_the_plane_fit_with_depth(moving: Run) -> None:
-    """Below 1 deg within 1 m on both courses, with edge-aware windows. Measured: lanes 0.32 / 0.35, blocks
-    0.57 / 0.67 deg (its first 15 s, the kerbs nearest the start: 0.86 / 1.03; centred windows over 40 s:
+    """Below 1 deg within 1 m on both courses, with edge-aware windows. Measured: lanes 0.31 / 0.34, blocks
+    0.56 / 0.68 deg (its first 15 s, the kerbs nearest the start: 0.86 / 1.03; centred windows over 40 s:
     2.06 / 2.60, docs/accuracy.md)."""
     slope = moving.summary()["mae"]["slope_deg"][:2]  # type: ignore[index]
     log.info("near-field slope MAE %s deg", slope)

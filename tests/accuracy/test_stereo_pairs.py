@@ -41,7 +41,7 @@ def test_pairs_add_cells_and_never_lose_them(runs: dict[str, Run]) -> None:
 def test_pairs_near_field_step_stays_near_the_lidar_alone(runs: dict[str, Run]) -> None:
     """Not yet better than the LiDAR alone on this course over their own cells (docs/accuracy.md): a budget
     against regressions.
-    Measured over these 20 s: 1.95 / 2.15 cm against 1.27 / 1.53 (before the matcher's filters, 20 s
+    Measured over these 20 s: 1.97 / 2.16 cm against 1.27 / 1.53 (before the matcher's filters, 20 s
     drives read 7.6 cm against 1.3 at 0-0.5 m)."""
     step = {k: runs[k].summary()["mae"]["step_cm"][:NEAR_BINS] for k in ("lidar", "pairs")}  # type: ignore[index]
     log.info("near-field step MAE %s", step)
@@ -52,7 +52,7 @@ def test_pairs_hold_the_lidar_alone_on_the_cells_both_know(runs: dict[str, Run])
     """Where the LiDAR alone also knows a cell, the pairs keep its step and roughness and improve its slope;
     what they lose over their own cells comes from the edge cells only they see (``tta eval``'s same-cells
     rows). Measured over these 20 s, 0-0.5 / 0.5-1 m, LiDAR alone against pairs: step 1.27 / 1.53 against
-    1.33 / 1.57 cm, roughness 0.44 / 0.54 against 0.46 / 0.57 cm, slope 1.01 / 1.09 against 0.79 / 0.85 deg;
+    1.34 / 1.58 cm, roughness 0.44 / 0.54 against 0.47 / 0.57 cm, slope 1.01 / 1.09 against 0.79 / 0.85 deg;
     the cells only the pairs know read 3.9 / 4.2 cm of step error."""
     s = same_cells(runs["lidar"].accuracy, runs["pairs"].accuracy)
     mae = s["mae"]

@@ -179,6 +179,27 @@ def test_correlated_points_count_as_fewer_measurements() -> None:
     assert at(a, 0, 0)[1] == pytest.approx(1e-4 / 32) and at(b, 0, 0)[1] == pytest.approx(1e-4 / 8)
 
 
+def test_a_dense_scan_reads_the_height_at_the_cells_centre() -> None:
+    """A camera's points of one cell: four at its centre at 0 m, four near its corners at 1 cm (one surface).
+    LiDAR points average over the cell; a dense scan weights each point by exp(-d^2 / (2 (0.5 res)^2)), so
+    the cell reads nearer the height at its centre; a cell with fewer than ``centre_kernel_min_points`` of
+    them is averaged."""
+    corners = [[sx * 0.04, sy * 0.04, 0.01] for sx in (-1, 1) for sy in (-1, 1)]
+    pts = np.array([[0, 0, 0.0]] * 4 + corners, np.float32)
+    k = np.exp(-(2 * 0.04**2) / (2 * 0.05**2))  # 0.527 at 4 cm along both axes, 5 cm sigma (0.5 cells)
+    lidar, camera = ElevationMap(P), ElevationMap(P)
+    lidar.integrate(pts, np.full(8, 1e-4), 0.0)
+    camera.integrate(pts, np.full(8, 1e-4), 0.0, dense=True)
+    assert at(lidar, 0, 0)[0] == pytest.approx(0.005, abs=1e-6)
+    assert at(camera, 0, 0)[0] == pytest.approx(4 * 0.01 * k / (4 + 4 * k), abs=1e-6)  # 3.45 mm
+    few = ElevationMap(P)
+    few.integrate(pts[1:], np.full(7, 1e-4), 0.0, dense=True)  # 7 points: below the 8 the kernel needs
+    assert at(few, 0, 0)[0] == pytest.approx(0.04 / 7, abs=1e-6)
+    off = ElevationMap(P.model_copy(update={"centre_kernel_sigma_cells": 0.0}))
+    off.integrate(pts, np.full(8, 1e-4), 0.0, dense=True)
+    assert at(off, 0, 0)[0] == pytest.approx(0.005, abs=1e-6)
+
+
 def test_a_cell_on_one_rough_surface_holds_its_mean_not_its_top() -> None:
     """A spread the tolerance explains (here +-1 cm) is one surface: the cell takes the mean."""
     m = ElevationMap(P)
