@@ -244,19 +244,24 @@ class ElevationMap:
             var_z *= nc / np.minimum(nc, float(independent_per_cell))
         return cells, (m + z_ref).astype(np.float32), var_z.astype(np.float32), nc.astype(np.float32)
 
+    def _from_centre(self, p: F32, f: NDArray[np.int64]) -> tuple[F32, F32]:
+        """Each point's offset (dx, dy) [m] from the centre of its cell ``f`` (flat index, inside the grid)."""
+        g = self.geom
+        ny, res = g.shape[1], np.float32(g.resolution_m)
+        dx = p[:, 0] - (np.float32(g.origin_xy_m[0]) + (f // ny).astype(np.float32) * res)
+        dy = p[:, 1] - (np.float32(g.origin_xy_m[1]) + (f % ny).astype(np.float32) * res)
+        return dx, dy
+
     def _centre_kernel(self, p: F32, flat: NDArray[np.int64], n: NDArray[np.int64]) -> NDArray[np.float64]:
         """Per point, ``exp(-d^2 / (2 (sigma res)^2))`` with ``d`` its distance from its cell's centre, where
         the scan gives the cell at least ``centre_kernel_min_points`` points (1 elsewhere, and outside the
         grid). A camera samples a cell over its whole area, and the area's mean is not the height at the
         centre (the cell's value, as the features and the truth read it) on textured or sloping ground: the
         kernel makes the cell's estimate a kernel regression at its centre."""
-        g = self.geom
-        ny, res = g.shape[1], np.float32(g.resolution_m)
         inside = flat < n.size
         f = np.where(inside, flat, 0)
-        dx = p[:, 0] - (np.float32(g.origin_xy_m[0]) + (f // ny).astype(np.float32) * res)
-        dy = p[:, 1] - (np.float32(g.origin_xy_m[1]) + (f % ny).astype(np.float32) * res)
-        s2 = np.float32(2.0) * (np.float32(self.params.centre_kernel_sigma_cells) * res) ** 2
+        dx, dy = self._from_centre(p, f)
+        s2 = np.float32(2.0) * (np.float32(self.params.centre_kernel_sigma_cells * self.geom.resolution_m)) ** 2
         k = np.exp(-(dx * dx + dy * dy) / s2).astype(np.float64)
         return np.where(inside & (n[f] >= self.params.centre_kernel_min_points), k, 1.0)
 
@@ -267,11 +272,8 @@ class ElevationMap:
         it (for a straight edge across the cell, the side it lies on), the top winning ties within
         ``centre_margin_cells``: the top of an edge that only spills into a cell (range noise along a
         grazing ray puts points a cell short of the edge) is not taken as the cell's height."""
-        g = self.geom
-        ny = g.shape[1]
-        res = g.resolution_m
-        dx = p[:, 0] - (np.float32(g.origin_xy_m[0]) + (f // ny).astype(np.float32) * np.float32(res))
-        dy = p[:, 1] - (np.float32(g.origin_xy_m[1]) + (f % ny).astype(np.float32) * np.float32(res))
+        res = self.geom.resolution_m
+        dx, dy = self._from_centre(p, f)
         d2, k = {}, {}
         for name, sel in (("top", top), ("low", ~top)):
             k[name] = np.bincount(f[sel], minlength=size + 1)[cells].astype(np.float64)

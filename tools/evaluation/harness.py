@@ -177,7 +177,8 @@ def evaluate(seed: int = 0, duration_s: float = 28.0, start_s_m: float = 21.0,
                            camera_style=camera_style)
         out[name] = done[name].summary()
         out[name + "_wall_s"] = round(time.perf_counter() - t0, 1)
-    out["same_cells"] = {name: same_cells(done[name.replace("_stereo", "").replace("_pairs", "")].accuracy,
+    # each camera run against the LiDAR-alone run of the same drive (moving or standing)
+    out["same_cells"] = {name: same_cells(done["lidar_static" if speed == 0.0 else "lidar"].accuracy,
                                           done[name].accuracy)
-                         for name in done if "_stereo" in name or "_pairs" in name}
+                         for name, stereo, _, _, speed in runs if stereo}
     return out

@@ -75,9 +75,10 @@ class Accuracy:
         r = np.hypot(x - robot_xy[0], y - robot_xy[1])
         known = np.isfinite(layers[L.ELEVATION])
         step4_map, step4_true = step_m(layers[L.ELEVATION]), step_m(truth.elevation)
+        scored = np.all([np.isfinite(layers[k]) & np.isfinite(truth.features[k]) for k in FEATURES], 0)
         for i in range(len(BINS_M) - 1):
             in_bin = (r >= BINS_M[i]) & (r < BINS_M[i + 1])
-            both = in_bin & np.all([np.isfinite(layers[k]) & np.isfinite(truth.features[k]) for k in FEATURES], 0)
+            both = in_bin & scored
             self.count[i] += both.sum()
             for k, (name, unit) in FEATURES.items():
                 self.abs_err[name][i] += unit * np.abs(layers[k][both] - truth.features[k][both]).sum()
@@ -85,7 +86,7 @@ class Accuracy:
             self.count_4n[i] += both4.sum()
             self.abs_err[PAPER_STEP][i] += 100.0 * np.abs(step4_map[both4] - step4_true[both4]).sum()
         if self.keep_cells:
-            self._keep(geom, x, y, r, layers, truth)
+            self._keep(geom, x, y, r, scored, layers, truth)
         near = r < BINS_M[-1]
         self.coverable += int(near.sum())
         self.covered += int((near & known).sum())
@@ -112,9 +113,8 @@ class Accuracy:
             self._patch(p, x, y, layers, truth)
 
     def _keep(self, geom: GridGeometry, x: NDArray[np.float64], y: NDArray[np.float64], r: NDArray[np.float64],
-              layers: dict[str, NDArray[np.float32]], truth: Truth) -> None:
-        sel = (r < SAME_CELLS_WITHIN_M) & np.all(
-            [np.isfinite(layers[k]) & np.isfinite(truth.features[k]) for k in FEATURES], 0)
+              scored: NDArray[np.bool_], layers: dict[str, NDArray[np.float32]], truth: Truth) -> None:
+        sel = (r < SAME_CELLS_WITHIN_M) & scored
         self.cells.append(CellErrors(
             _cell_keys(x[sel], y[sel], geom.resolution_m), np.searchsorted(BINS_M, r[sel], side="right") - 1,
             {name: (unit * np.abs(layers[k][sel] - truth.features[k][sel])).astype(np.float32)
@@ -177,9 +177,10 @@ def same_cells(base: Accuracy, other: Accuracy) -> dict[str, object]:
     for a, b in zip(base.cells, other.cells, strict=True):
         _, ia, ib = np.intersect1d(a.key, b.key, assume_unique=True, return_indices=True)
         only_b = np.setdiff1d(np.arange(len(b.key)), ib, assume_unique=True)
-        count["common"] += np.bincount(a.bin[ia], minlength=nb)[:nb]
+        common = np.bincount(a.bin[ia], minlength=nb)[:nb]
+        count["common"] += common
         count["other_only"] += np.bincount(b.bin[only_b], minlength=nb)[:nb]
-        count["base_only"] += np.bincount(a.bin, minlength=nb)[:nb] - np.bincount(a.bin[ia], minlength=nb)[:nb]
+        count["base_only"] += np.bincount(a.bin, minlength=nb)[:nb] - common
         for n in names:
             tot["base"][n] += np.bincount(a.bin[ia], weights=a.err[n][ia], minlength=nb)[:nb]
             tot["other"][n] += np.bincount(a.bin[ia], weights=b.err[n][ib], minlength=nb)[:nb]
