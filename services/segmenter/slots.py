@@ -4,7 +4,8 @@ A slot whose model files do not all load is unavailable; its problems (file and 
 are kept for health. A tier without a usable slot falls back to the nearest tier that has one, the
 faster on a tie (``moderate`` missing: ``sparse``). A slot with several models runs them one after the
 other (onnxruntime spinning off, so the sessions do not slow each other) and averages their class
-probabilities.
+probabilities; members that run at different input sizes (one file at several scales: a multi-scale
+slot) are averaged at the first member's output size.
 """
 
 from __future__ import annotations
@@ -12,9 +13,11 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from common.classes import N_CLASSES
 from common.errors import ConfigError, ModelError, TerrainError
 from services.segmenter.model import SegmentationModel, decide, fit, to_probabilities
 from services.segmenter.settings import TIERS, ModelSpec, SlotSpec, Tier
@@ -92,12 +95,25 @@ class SlotSet:
             classes, confidence = decide(models[0].scores(rgb), models[0].gives_probabilities)
         else:
             probs = [to_probabilities(m.scores(rgb), m.gives_probabilities) for m in models]
-            shapes = {p.shape for p in probs}
-            if len(shapes) != 1:
-                raise ModelError("+".join(m.name for m in models), f"ensemble outputs differ in size: {shapes}")
-            classes, confidence = decide(np.mean(probs, axis=0, dtype=np.float32), True)
+            if any(p.shape[0] != N_CLASSES or p.ndim != 3 for p in probs):
+                raise ModelError("+".join(m.name for m in models),
+                                 f"ensemble outputs are not (13, h, w): {[p.shape for p in probs]}")
+            mean = probs[0].copy()
+            for p in probs[1:]:
+                mean += p if p.shape == mean.shape else resize_planes(p, mean.shape[1:])
+            mean /= np.float32(len(probs))
+            classes, confidence = decide(mean, True)
         classes, confidence = fit(classes, confidence, rgb.shape)
         return SlotResult(classes, confidence, used, tuple(m.name for m in models), (time.perf_counter() - t0) * 1e3)
+
+
+def resize_planes(planes: NDArray[np.float32], size: tuple[int, ...]) -> NDArray[np.float32]:
+    """(c, h, w) planes resized (bilinear) to ``size`` (H, W): an ensemble member that ran at another input
+    size (a multi-scale slot) is averaged at the first member's output size."""
+    h, w = size[:2]
+    hwc = np.ascontiguousarray(planes.transpose(1, 2, 0))
+    out = cv2.resize(hwc, (w, h), interpolation=cv2.INTER_LINEAR)
+    return np.ascontiguousarray(out.reshape(h, w, -1).transpose(2, 0, 1), dtype=np.float32)
 
 
 def _open(spec: ModelSpec, threads: int, spinning: bool,

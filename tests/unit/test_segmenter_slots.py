@@ -154,6 +154,26 @@ def test_bad_images_are_invalid_input() -> None:
         assert e.value.kind == kind
 
 
+def test_a_multi_scale_slot_averages_its_members_at_the_first_members_size() -> None:
+    from services.segmenter.model import decide, fit, to_probabilities
+    from services.segmenter.slots import resize_planes
+
+    rgb, ids = swatches(24)  # 24 x 312 px, 24 px a class
+    s = SlotSet.load({"dense": slot(proto_spec(input_size=(16, 208)), proto_spec(input_size=(48, 624)))})
+    assert s.available() == ["dense"] and len(set(map(id, s.slots["dense"]))) == 2  # one file, two sessions
+    r = s.predict("dense", rgb)
+    a, b = (to_probabilities(m.scores(rgb), m.gives_probabilities) for m in s.slots["dense"])
+    assert a.shape == (N_CLASSES, 16, 208) and b.shape == (N_CLASSES, 48, 624)
+    # the large member resized (bilinear) to the small one's output, averaged, decided, fitted to the frame
+    want_classes, want_conf = fit(*decide((a + resize_planes(b, (16, 208))) / 2, True), rgb.shape)
+    np.testing.assert_array_equal(r.classes, want_classes)
+    np.testing.assert_allclose(r.confidence, want_conf, rtol=1e-5)
+    assert r.classes.shape == ids.shape and float(np.mean(r.classes == ids)) > 0.9
+    # a bilinear resize keeps a constant plane constant and a sum of probabilities at one
+    planes = np.full((N_CLASSES, 5, 7), 1 / N_CLASSES, np.float32)
+    np.testing.assert_allclose(resize_planes(planes, (11, 3)).sum(0), 1.0, rtol=1e-5)
+
+
 def test_default_slots_point_at_the_shipped_models() -> None:
     specs = SegmenterParams().resolved_slots()
     for tier, spec in specs.items():

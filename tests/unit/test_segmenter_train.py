@@ -127,3 +127,69 @@ def test_class_weights_are_inverse_sqrt_frequency_mean_one_capped_and_ignore_unk
     c = np.append(np.repeat(np.arange(12, dtype=np.uint8), 100_000), np.uint8(12))  # class 12: one pixel
     wc = class_weights([c])
     assert wc[12] == pytest.approx(10.0) and np.all(wc[:12] < 1)  # ~12.5 before the cap of 10
+
+
+def _no_dropout(net: torch.nn.Module) -> torch.nn.Module:
+    for m in net.modules():
+        if isinstance(m, torch.nn.Dropout | torch.nn.Dropout2d):
+            m.eval()
+    return net
+
+
+def _trained_like(arch: str, seed: int, images: torch.Tensor) -> torch.nn.Module:
+    """A network whose batch norms hold distinct affine terms and the statistics of ``images``, as a trained
+    one's hold its data's (a fresh network's are all equal, and the export merges equal tensors)."""
+    torch.manual_seed(seed)
+    net = build(arch, N_CLASSES)
+    g = torch.Generator().manual_seed(seed)
+    bns = [m for m in net.modules() if isinstance(m, torch.nn.BatchNorm2d)]
+    with torch.no_grad():
+        for m in bns:
+            m.weight.copy_(0.5 + torch.rand(m.num_features, generator=g))
+            m.bias.copy_(0.1 * torch.randn(m.num_features, generator=g))
+            m.momentum = None  # a cumulative average: one pass sets the statistics of that pass
+        _no_dropout(net.train())(images)
+    for m in bns:
+        m.momentum = 0.1
+    return net.eval()
+
+
+@pytest.mark.parametrize("arch", sorted(ARCHS))
+def test_weights_come_back_from_an_exported_file_with_folded_batch_norms(arch: str, tmp_path: Path) -> None:
+    from common.errors import ConfigError
+    from tools.segmentation.onnx_weights import load_onnx_weights
+
+    calib = torch.from_numpy(np.stack([normalise(image(64, 96, s)) for s in range(4)]))
+    net = _trained_like(arch, 2, calib)
+    meta = {"tta.arch": arch, "tta.classes": ",".join(NAMES)}
+    f = export_onnx(net, tmp_path / "fp32.onnx", (64, 96), meta)
+    back = build(arch, N_CLASSES)
+    load_onnx_weights(back, f, arch, calib.split(2))
+    x = torch.from_numpy(normalise(image(64, 96, 7)))[None]
+    with torch.no_grad():
+        want, got = net(x), back.eval()(x)
+        assert float(torch.max(torch.abs(want - got))) < 1e-3 * float(torch.std(want))
+        # the folded batch norms got the calibration images' statistics: in train mode, on those images,
+        # the network computes (nearly) the function it had, where identity batch norms would not
+        _no_dropout(back.train())
+        drift = torch.mean(torch.abs(back(calib) - net(calib))) / torch.std(net(calib))
+        assert float(drift) < 0.2, float(drift)
+    # onnxruntime's pre-processing for int8 folds what the export left (ERFNet's transposed convolutions)
+    from onnxruntime.quantization.shape_inference import quant_pre_process
+
+    quant_pre_process(str(f), str(tmp_path / "pre.onnx"), skip_symbolic_shape=True)
+    pre = build(arch, N_CLASSES)
+    load_onnx_weights(pre, tmp_path / "pre.onnx", arch, calib.split(2))
+    with torch.no_grad():
+        assert float(torch.max(torch.abs(want - pre.eval()(x)))) < 1e-3 * float(torch.std(want))
+    # the int8 file: its weights dequantized, so close to the fp32 network only (measured 0.955 DenseASPP,
+    # 0.997 DDRNet, 0.82 ERFNet, whose 16 factorised layers compound the rounding of these random weights)
+    q = quantize_int8(f, tmp_path / "int8.onnx", [image(64, 96, s) for s in range(4)], (64, 96), meta)
+    from_q = build(arch, N_CLASSES)
+    load_onnx_weights(from_q, q, arch, calib.split(2))
+    with torch.no_grad():
+        a, b = net(x).ravel().numpy(), from_q.eval()(x).ravel().numpy()
+    assert float(np.corrcoef(a, b)[0, 1]) > 0.75
+    other = "erfnet" if arch != "erfnet" else "ddrnet23_slim"
+    with pytest.raises(ConfigError, match="not"):
+        load_onnx_weights(build(other, N_CLASSES), f, other, calib.split(2))

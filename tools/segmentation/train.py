@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -36,6 +37,7 @@ from tools.segmentation import data, datasets
 from tools.segmentation.export import export_onnx, quantize_int8
 from tools.segmentation.metrics import confusion, scores
 from tools.segmentation.nets import ARCHS, build
+from tools.segmentation.onnx_weights import describe, load_onnx_weights
 
 log = logging.getLogger(__name__)
 
@@ -186,7 +188,8 @@ def parser() -> argparse.ArgumentParser:
                    help="share of crops placed around a pixel of a rare class (0: plain random crops)")
     p.add_argument("--rare-share", type=float, default=0.01, help="a class under this pixel share is rare")
     p.add_argument("--init", type=Path, metavar="CKPT",
-                   help="start from the weights of a --checkpoint file of the same --arch (continue or fine-tune)")
+                   help="start from the weights of a --checkpoint file, or of an exported MODEL.onnx (fp32 or "
+                   "int8), of the same --arch (continue or fine-tune)")
     p.add_argument("--checkpoint", type=Path, metavar="CKPT",
                    help="also write the trained torch weights here (for a later --init)")
     return p
@@ -219,7 +222,14 @@ def run(a: argparse.Namespace) -> int:
     torch.set_num_threads(a.threads)
     layout = datasets.open_layout(a.kind, a.root)
     model = build(a.arch, N_CLASSES)
-    if a.init is not None:
+    if a.init is not None and a.init.suffix == ".onnx":
+        calib, _ = datasets.load(layout, "train", 2 * a.batch, load_size(layout, a))
+        h, w = a.export_size
+        small = [np.asarray(cv2.resize(im, (w, h), interpolation=cv2.INTER_AREA), np.uint8) for im in calib]
+        blobs = torch.from_numpy(np.stack([data.normalise(im) for im in small]))
+        load_onnx_weights(model, a.init, a.arch, blobs.split(a.batch))
+        log.info("initialised from %s (%s)", a.init, describe(a.init))
+    elif a.init is not None:
         load_checkpoint(model, a.init, a.arch)
     report = train(model, a, layout)
     if a.checkpoint is not None:
