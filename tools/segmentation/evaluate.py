@@ -51,6 +51,15 @@ def perturbed(images: list[np.ndarray], seed: int = 0) -> list[np.ndarray]:
     return out
 
 
+def member(m: ModelSpec) -> str:
+    """A slot member's name in the tables: the file's stem, with its input size where that is not the
+    default (the members of a multi-scale slot)."""
+    default = ModelSpec.model_fields["input_size"].default
+    if m.input_size is None or m.input_size == default:
+        return m.path.stem
+    return f"{m.path.stem}@{m.input_size[0]}x{m.input_size[1]}"
+
+
 def evaluate(data: Path, split: str, fps: float = 3.0, limit: int | None = None,
              perturb: bool = False) -> dict[str, dict[str, object]]:
     images, labels = load(data, split, limit)
@@ -65,11 +74,11 @@ def evaluate(data: Path, split: str, fps: float = 3.0, limit: int | None = None,
     for tier in TIERS:
         spec = specs[tier]
         if spec is not None and len(spec.models) == 1:
-            singles[f"{spec.models[0].path.stem} ({tier} slot)"] = SlotSet.load({"sparse": spec}, params.threads)
+            singles[f"{member(spec.models[0])} ({tier} slot)"] = SlotSet.load({"sparse": spec}, params.threads)
         elif spec is not None:
             for m in spec.models:
-                singles.setdefault(f"{m.path.stem} alone", SlotSet.load({"sparse": SlotSpec(models=(m,))}))
-            singles[f"{' + '.join(m.path.stem for m in spec.models)} ({tier} slot)"] = SlotSet.load(
+                singles.setdefault(f"{member(m)} alone", SlotSet.load({"sparse": SlotSpec(models=(m,))}))
+            singles[f"{' + '.join(member(m) for m in spec.models)} ({tier} slot)"] = SlotSet.load(
                 {"sparse": spec}, params.threads)
     for name, slots in singles.items():
         if not slots.slots:
