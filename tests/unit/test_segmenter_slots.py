@@ -213,3 +213,17 @@ def test_legacy_model_path_serves_every_tier() -> None:
 def test_slots_model_is_frozen_and_strict() -> None:
     with pytest.raises(ValueError):
         Slots.model_validate({"sparse": {"models": [{"path": "x.onnx", "bogus": 1}]}})
+
+
+def test_the_bench_runs_a_multi_scale_slot_at_its_scales() -> None:
+    from tools.bench.segmenter import at_size
+
+    one = Path("m.onnx")
+    ms = slot(ModelSpec(path=one), ModelSpec(path=one, input_size=(184, 240)),
+              ModelSpec(path=one, input_size=(360, 480)))
+    plain = slot(ModelSpec(path=one, input_size=None))
+    out = at_size({"dense": ms, "sparse": plain, "moderate": None}, (360, 640))
+    assert out["moderate"] is None
+    assert [m.input_size for m in out["sparse"].models] == [(360, 640)]  # type: ignore[union-attr]
+    # the first member at the bench's size, the others at their scale of it, in multiples of 8
+    assert [m.input_size for m in out["dense"].models] == [(360, 640), (272, 480), (544, 960)]  # type: ignore[union-attr]

@@ -24,7 +24,7 @@ from common.messages import Image
 from common.settings import SegmenterTunables
 from common.timing import median, percentile, timed, timed_each
 from services.segmenter.core import FrameSegmenter
-from services.segmenter.settings import TIERS, SegmenterSettings, SlotSpec, Tier
+from services.segmenter.settings import TIERS, ModelSpec, SegmenterSettings, SlotSpec, Tier
 from services.segmenter.slots import SlotSet
 from services.segmenter.switch import DensitySwitch
 from services.sim.rig import Rig
@@ -45,8 +45,16 @@ def frames(n: int = 40) -> tuple[list[NDArray[np.uint8]], list[float]]:
 
 
 def at_size(specs: dict[Tier, SlotSpec | None], size: tuple[int, int]) -> dict[Tier, SlotSpec | None]:
-    return {t: None if s is None else SlotSpec(models=tuple(m.model_copy(update={"input_size": size})
-                                                            for m in s.models)) for t, s in specs.items()}
+    """The slots with their first member run at ``size`` and every other member scaled with it (a
+    multi-scale slot keeps its scales; sizes rounded to multiples of 8)."""
+    def scaled(m: ModelSpec, ref: tuple[int, int] | None) -> ModelSpec:
+        if m.input_size is None or ref is None:
+            return m.model_copy(update={"input_size": size})
+        hw = tuple(max(8, 8 * round(size[k] * m.input_size[k] / ref[k] / 8)) for k in (0, 1))
+        return m.model_copy(update={"input_size": hw})
+
+    return {t: None if s is None else SlotSpec(models=tuple(scaled(m, s.models[0].input_size) for m in s.models))
+            for t, s in specs.items()}
 
 
 def _median_ms(fn: Callable[[], object], repeat: int, warmup: int = 10) -> float:
