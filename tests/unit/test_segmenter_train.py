@@ -193,3 +193,21 @@ def test_weights_come_back_from_an_exported_file_with_folded_batch_norms(arch: s
     other = "erfnet" if arch != "erfnet" else "ddrnet23_slim"
     with pytest.raises(ConfigError, match="not"):
         load_onnx_weights(build(other, N_CLASSES), f, other, calib.split(2))
+
+
+def test_init_from_an_exported_file_continues_from_its_function(tmp_path: Path) -> None:
+    from tools.datasets.sim import write_dataset
+    from tta import cli as offline
+
+    write_dataset(tmp_path / "ds", 6, seed=4)
+    common = ["train-segmenter", "--data", str(tmp_path / "ds"), "--size", "64x80", "--batch", "2",
+              "--val-limit", "1", "--export-size", "64x96", "--arch", "denseaspp_mbv2"]
+    assert offline.main([*common, "-o", str(tmp_path / "a.onnx"), "--epochs", "1"]) == 0
+    # no further training: the re-export of the exported file computes what the file computes
+    assert offline.main([*common, "-o", str(tmp_path / "b.onnx"), "--epochs", "0",
+                         "--init", str(tmp_path / "a.onnx")]) == 0
+    rgb = image(64, 96, 3)
+    a, b = (SegmentationModel(tmp_path / f"{n}.onnx", mean=MEAN, std=STD).scores(rgb) for n in "ab")
+    assert float(np.max(np.abs(a - b))) < 1e-3 * float(np.std(a))
+    assert offline.main([*common[:-1], "erfnet", "-o", str(tmp_path / "c.onnx"), "--epochs", "0",
+                         "--init", str(tmp_path / "a.onnx")]) == 2
