@@ -111,9 +111,10 @@ def resize_planes(planes: NDArray[np.float32], size: tuple[int, ...]) -> NDArray
     """(c, h, w) planes resized (bilinear) to ``size`` (H, W): an ensemble member that ran at another input
     size (a multi-scale slot) is averaged at the first member's output size."""
     h, w = size[:2]
-    hwc = np.ascontiguousarray(planes.transpose(1, 2, 0))
-    out = cv2.resize(hwc, (w, h), interpolation=cv2.INTER_LINEAR)
-    return np.ascontiguousarray(out.reshape(h, w, -1).transpose(2, 0, 1), dtype=np.float32)
+    out = np.empty((planes.shape[0], h, w), np.float32)
+    for c in range(planes.shape[0]):  # plane by plane: no (h, w, c) copies (a sixth of the time)
+        cv2.resize(np.ascontiguousarray(planes[c], np.float32), (w, h), dst=out[c], interpolation=cv2.INTER_LINEAR)
+    return out
 
 
 def _open(spec: ModelSpec, threads: int, spinning: bool,

@@ -99,7 +99,9 @@ def test_segments_a_simulator_frame_end_to_end(segmenter: Segmenter, bus: zenoh.
     assert h.status == "ok" and h.info is not None
     assert {"tier", "model", "density", "latency_ms", "slot_dense", "next_tier", "switches"} <= set(h.info)
     assert h.info["model"] == "denseaspp_mbv2.int8" and h.info["tier"] == "sparse"
-    assert h.info["slot_moderate"] == h.info["slot_dense"] == "denseaspp_mbv2.int8+ddrnet23_slim.int8"
+    assert h.info["slot_moderate"] == "denseaspp_mbv2.int8+ddrnet23_slim.int8"
+    # the dense slot runs the same two files at several sizes (a multi-scale slot), one name per member
+    assert h.info["slot_dense"] == "+".join(["denseaspp_mbv2.int8", "ddrnet23_slim.int8"] * 2 + ["ddrnet23_slim.int8"])
     assert h.info["available"] == "sparse,moderate,dense"
     sub.undeclare()
 
