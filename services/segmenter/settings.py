@@ -69,11 +69,11 @@ class Slots(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     #: sparse and moderate at 0.75 of the default input size: more accurate there, and faster
-    #: (docs/segmentation.md, "Input sizes")
+    #: (docs/segmentation.md, "Input sizes and the multi-scale dense slot")
     sparse: SlotSpec | None = _slot("denseaspp_mbv2.int8.onnx", size=(184, 240))
     moderate: SlotSpec | None = _slot("denseaspp_mbv2.int8.onnx", "ddrnet23_slim.int8.onnx", size=(184, 240))
     #: a multi-scale slot: both networks at the default input size and at 0.75 of it, DDRNet also at 1.5
-    #: (averaged at 240x320; docs/segmentation.md, "Multi-scale dense slot")
+    #: (averaged at 240x320; docs/segmentation.md, "Input sizes and the multi-scale dense slot")
     dense: SlotSpec | None = SlotSpec(models=tuple(ModelSpec(path=Path(n), input_size=size) for n, size in (
         ("denseaspp_mbv2.int8.onnx", (240, 320)), ("ddrnet23_slim.int8.onnx", (240, 320)),
         ("denseaspp_mbv2.int8.onnx", (184, 240)), ("ddrnet23_slim.int8.onnx", (184, 240)),
