@@ -74,10 +74,10 @@ class Slots(BaseModel):
     moderate: SlotSpec | None = _slot("denseaspp_mbv2.int8.onnx", "ddrnet23_slim.int8.onnx", size=(184, 240))
     #: a multi-scale slot: both networks at the default input size and at 0.75 of it, DDRNet also at 1.5
     #: (averaged at 240x320; docs/segmentation.md, "Input sizes and the multi-scale dense slot")
-    dense: SlotSpec | None = SlotSpec(models=tuple(ModelSpec(path=Path(n), input_size=size) for n, size in (
-        ("denseaspp_mbv2.int8.onnx", (240, 320)), ("ddrnet23_slim.int8.onnx", (240, 320)),
-        ("denseaspp_mbv2.int8.onnx", (184, 240)), ("ddrnet23_slim.int8.onnx", (184, 240)),
-        ("ddrnet23_slim.int8.onnx", (360, 480)))))
+    dense: SlotSpec | None = SlotSpec(models=(
+        _slot("denseaspp_mbv2.int8.onnx", "ddrnet23_slim.int8.onnx").models
+        + _slot("denseaspp_mbv2.int8.onnx", "ddrnet23_slim.int8.onnx", size=(184, 240)).models
+        + _slot("ddrnet23_slim.int8.onnx", size=(360, 480)).models))
 
     def get(self, tier: Tier) -> SlotSpec | None:
         return getattr(self, tier)  # type: ignore[no-any-return]

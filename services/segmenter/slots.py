@@ -17,7 +17,6 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from common.classes import N_CLASSES
 from common.errors import ConfigError, ModelError, TerrainError
 from services.segmenter.model import SegmentationModel, decide, fit, to_probabilities
 from services.segmenter.settings import TIERS, ModelSpec, SlotSpec, Tier
@@ -95,10 +94,7 @@ class SlotSet:
             classes, confidence = decide(models[0].scores(rgb), models[0].gives_probabilities)
         else:
             probs = [to_probabilities(m.scores(rgb), m.gives_probabilities) for m in models]
-            if any(p.shape[0] != N_CLASSES or p.ndim != 3 for p in probs):
-                raise ModelError("+".join(m.name for m in models),
-                                 f"ensemble outputs are not (13, h, w): {[p.shape for p in probs]}")
-            mean = probs[0].copy()
+            mean = probs[0].copy()  # every member is (13, h, w): SegmentationModel checks its output
             for p in probs[1:]:
                 mean += p if p.shape == mean.shape else resize_planes(p, mean.shape[1:])
             mean /= np.float32(len(probs))

@@ -47,11 +47,16 @@ def export_onnx(model: nn.Module, out: Path, size: tuple[int, int], meta: dict[s
     return out
 
 
+def calibration_blobs(images: list[NDArray[np.uint8]], size: tuple[int, int]) -> list[NDArray[np.float32]]:
+    """Each image resized (area) to ``size`` (H, W) and normalised: (3, H, W) float32, as the network takes it."""
+    h, w = size
+    return [data.normalise(np.asarray(cv2.resize(im, (w, h), interpolation=cv2.INTER_AREA), np.uint8))
+            for im in images]
+
+
 class _Calibration(CalibrationDataReader):
     def __init__(self, images: list[NDArray[np.uint8]], size: tuple[int, int]) -> None:
-        h, w = size
-        small = [np.asarray(cv2.resize(im, (w, h), interpolation=cv2.INTER_AREA), np.uint8) for im in images]
-        self._blobs = iter([data.normalise(im)[None] for im in small])
+        self._blobs = iter([b[None] for b in calibration_blobs(images, size)])
 
     def get_next(self) -> dict[str, NDArray[np.float32]] | None:
         blob = next(self._blobs, None)

@@ -36,7 +36,7 @@ from torch import nn
 
 from common.classes import NAMES
 from common.errors import ConfigError
-from tools.segmentation.export import INPUT, OPSET, OUTPUT
+from tools.segmentation.export import export_onnx
 
 F32 = NDArray[np.float32]
 _DQ_SUFFIX = "_DequantizeLinear_Output"
@@ -66,14 +66,10 @@ def float_tensors(model: onnx.ModelProto) -> dict[str, F32]:
 
 
 def _export(model: nn.Module) -> onnx.ModelProto:
-    axes = {INPUT: {2: "H", 3: "W"}, OUTPUT: {2: "H", 3: "W"}}
+    """``model`` exported as ``tta train-segmenter`` exports (:func:`export_onnx`), read back."""
     with tempfile.TemporaryDirectory() as tmp, warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        path = Path(tmp) / "probe.onnx"
-        torch.onnx.export(model, (torch.zeros(1, 3, 64, 96),), str(path), opset_version=OPSET,
-                          input_names=[INPUT], output_names=[OUTPUT], dynamic_axes=axes, dynamo=False,
-                          do_constant_folding=True)
-        return onnx.load(str(path))
+        warnings.simplefilter("ignore")  # the tracer's warnings about the probe's shapes
+        return onnx.load(str(export_onnx(model, Path(tmp) / "probe.onnx", (64, 96), {})))
 
 
 def _stats(bn: nn.BatchNorm2d) -> tuple[torch.Tensor, torch.Tensor]:

@@ -23,7 +23,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -34,7 +33,7 @@ from common.classes import N_CLASSES, NAMES, UNKNOWN
 from common.errors import ConfigError
 from services.runtime import setup_logging
 from tools.segmentation import data, datasets
-from tools.segmentation.export import export_onnx, quantize_int8
+from tools.segmentation.export import calibration_blobs, export_onnx, quantize_int8
 from tools.segmentation.metrics import confusion, scores
 from tools.segmentation.nets import ARCHS, build
 from tools.segmentation.onnx_weights import describe, load_onnx_weights
@@ -224,9 +223,7 @@ def run(a: argparse.Namespace) -> int:
     model = build(a.arch, N_CLASSES)
     if a.init is not None and a.init.suffix == ".onnx":
         calib, _ = datasets.load(layout, "train", 2 * a.batch, load_size(layout, a))
-        h, w = a.export_size
-        small = [np.asarray(cv2.resize(im, (w, h), interpolation=cv2.INTER_AREA), np.uint8) for im in calib]
-        blobs = torch.from_numpy(np.stack([data.normalise(im) for im in small]))
+        blobs = torch.from_numpy(np.stack(calibration_blobs(calib, a.export_size)))
         load_onnx_weights(model, a.init, a.arch, blobs.split(a.batch))
         log.info("initialised from %s (%s)", a.init, describe(a.init))
     elif a.init is not None:
